@@ -1,0 +1,55 @@
+"""Run configuration: one typed object, defaults from the paper.
+
+Saved with every result so a run can be reproduced and a resumed run can check that it
+matches the configuration it started with.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, fields
+
+__all__ = ["Config"]
+
+
+@dataclass(frozen=True)
+class Config:
+    """Parameters of a fmapflow run (paper defaults).
+
+    Attributes
+    ----------
+    basis_size : int
+        K, Laplacian eigenfunctions per shape (paper: 30).
+    samples : int
+        Farthest-point samples per shape, i.e. functional correspondences per pair (60).
+    knn : int
+        k of the kNN graph Laplacian used for non-manifold shapes (12).
+    group_size : int
+        Target size of the level-1 groups of the multi-level algorithm (30).
+    interlatent_pairs : int
+        Random shape pairs per group pair in problem (12) (60).
+    mu : float
+        Weight of the soft row-orthogonality term of (8) (100).
+    sigma_cut : float
+        Singular values of X* below ``sigma_cut * sigma_max`` are dropped in (9) (0.1).
+    seed : int
+        Seed of every random choice of the run.
+    """
+
+    basis_size: int = 30
+    samples: int = 60
+    knn: int = 12
+    group_size: int = 30
+    interlatent_pairs: int = 60
+    mu: float = 100.0
+    sigma_cut: float = 0.1
+    seed: int = 0
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> Config:
+        data = json.loads(text)
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in known})

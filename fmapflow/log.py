@@ -1,0 +1,23 @@
+"""Logging set-up: the library logs under the ``fmapflow`` logger; the CLI configures it."""
+
+from __future__ import annotations
+
+import logging
+
+__all__ = ["get_logger", "configure"]
+
+
+def get_logger(name: str) -> logging.Logger:
+    """Logger for a module (``fmapflow.<module>``)."""
+    return logging.getLogger(name if name.startswith("fmapflow") else f"fmapflow.{name}")
+
+
+def configure(verbosity: int = 0) -> None:
+    """Configure root logging for command-line use: 0 = INFO, >=1 = DEBUG, <0 = WARNING."""
+    level = logging.INFO if verbosity == 0 else (logging.DEBUG if verbosity > 0 else logging.WARNING)
+    logging.basicConfig(
+        level=level,
+        format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
+        datefmt="%H:%M:%S",
+    )
+    logging.getLogger("fmapflow").setLevel(level)
