@@ -23,14 +23,15 @@ Latent maps
 Shape ids
     Stable strings: a file's name without extension (``DIR/12.off`` -> ``"12"``); for the
     SHREC'07 layout ``<class>/<id>/mesh.off`` the id is ``"<id>"``.  Shape *indices* 0..N-1
-    are positions in a collection's sorted id list.
+    are positions in the id list sorted by :func:`sort_shape_ids`: numerically when every
+    id is a non-negative integer ("2" before "10"), as strings otherwise.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["block", "block_slice", "pad_to"]
+__all__ = ["block", "block_slice", "pad_to", "sort_shape_ids"]
 
 
 def block_slice(index: int, size: int) -> slice:
@@ -48,3 +49,11 @@ def pad_to(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     out = np.zeros(shape, dtype=a.dtype)
     out[tuple(slice(0, s) for s in a.shape)] = a
     return out
+
+
+def sort_shape_ids(ids) -> list[str]:
+    """Shape ids in collection order: numeric if every id is an integer, else string order."""
+    ids = [str(i) for i in ids]
+    if ids and all(i.isdigit() for i in ids):
+        return sorted(ids, key=lambda i: (int(i), i))
+    return sorted(ids)

@@ -9,6 +9,7 @@ at zero by the solvers.
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -173,11 +174,16 @@ def load_correspondences(path: str | Path) -> PairCorrespondences:
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file")
+    if not zipfile.is_zipfile(path):
+        # numpy would otherwise try to unpickle a non-zip file.
+        raise InputError(f"{path}: not a .npz (zip) file")
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
     except ValueError as exc:
-        raise InputError(f"{path}: cannot read as a plain .npz (object arrays are refused): {exc}")
+        raise InputError(
+            f"{path}: cannot read as a plain .npz (object arrays are refused): {exc}"
+        ) from None
     except Exception as exc:
         raise InputError(f"{path}: not a readable .npz file ({exc})") from None
     for key in ("pairs", "C", "D"):
