@@ -1,0 +1,807 @@
+"""Latent basis extraction: factor a recovered map matrix X* as in (6) (paper section 3.1).
+
+Given the map matrix X* of (7) (padded ``(N K, N K)``; block row j, block column i holds
+X*_ij, see :mod:`fmapflow.conventions`), find latent maps ``Y_i`` (``L x K_i``) with nearly
+orthogonal rows such that ``Y_j^+ Y_i`` approximates every block, by minimizing (8)
+
+    f(Y) = sum_{i,j} ||X*_ij - Y_j^+ Y_i||_F^2 + mu sum_i sum_{k<l} (y_ik . y_il)^2
+
+over all i, j including i = j.  Pipeline of :func:`extract_latent`:
+
+1. **Initialization (9).**  ``X* ~ U Sigma V^T`` keeping the singular values
+   ``>= sigma_cut * sigma_max`` (this fixes L), ``(Y_1 ... Y_N) = Sigma^(1/2) V^T``.  The
+   top singular triplets come from a randomized range finder with power iterations whose
+   sketch grows until it passes the cut (no ``O((N K)^3)`` dense SVD).
+2. **Un-mixing** (``init="jd"``, the default; ``init="svd"`` skips it).  (9) fixes Y only up
+   to an invertible ``L x L`` mixing common to all shapes.  For a consistent network the
+   whitened blocks ``V_i = Sigma^(-1/2) Y_i`` (``sum_i V_i V_i^T = I``) have Gram matrices
+   ``V_i V_i^T = O Lambda_i O^T`` with one orthogonal O and diagonal Lambda_i (the rows of the
+   true Y_i are orthogonal, zero rows included), so orthogonal joint approximate
+   diagonalization by Jacobi rotations (Cardoso & Souloumiac 1996, :func:`joint_diagonalize`)
+   recovers the canonical latent basis up to permutation and a per-function scale.  Plain
+   GN from (9) has to find that rotation through the penalty alone, shape by shape: on
+   partial networks with tied singular values it stalls in wrong local minima or needs
+   hundreds of iterations (``tests/test_latent.py::test_joint_diagonalization_is_needed``).
+3. **Gauss-Newton** (supplemental section 2).  Each ``Y_i`` is linearized in its own SVD
+   frame with the pseudo-inverse differential of Proposition 1 (``dY_i = U D V^T`` with
+   ``D22 = 0``: the rank is kept to first order).  Block-Jacobi: only the block diagonal of
+   the normal equations is kept (``dY_i`` / ``dY_j`` cross terms dropped), and the N
+   per-shape systems are solved together, matrix-free, by batched preconditioned conjugate
+   gradients (:class:`_Linearization` lists the terms: the source terms give a left
+   multiplication by ``sum_j Y_j^+T Y_j^+``, the target terms a right multiplication of
+   ``dY_i^+`` by ``sum_j Y_j Y_j^T``).  The residual ``R = X* - Y^+ Y`` is one
+   ``(N K)^2 L`` product per iteration.  Levenberg-Marquardt damping ``gamma ||dY||^2``
+   (adaptive), step length = minimizer of the *full* GN model (cross terms included) along
+   the block-Jacobi direction, and a step is accepted only if (8) decreases: the objective
+   history is monotone.
+
+Retraction and gauge: after every step each ``Y_i`` is cut to its numerical rank, and every
+latent function l is rescaled by a common factor so that ``sum_i ||Y_i^+ e_l||^2 =
+sum_i ||e_l^T Y_i||^2`` (the balance the SVD factors of (9) have; :func:`_balance`).  The
+data term of (8) cannot see a common scale of Y (``(cY)^+ (cY) = Y^+ Y``) while the penalty
+scales as ``c^4``, so without this gauge fix (8) is minimized by letting Y shrink, which
+switches the orthogonality penalty off.
+
+Thresholds: the numerical rank of ``Y_i`` counts singular values ``> rank_tol *
+sigma_max(Y_i)`` (default 1e-2, also the pseudo-inverse cut of :func:`latent_maps`); latent
+function l is present on shape i if ``||row l of Y_i|| > support_tol * max_l ||row l||``
+(default 0.1).
+
+Note on shrinkage: Y_j^+ Y_i is scale-free, so a uniformly shrunk X* (as nuclear-norm
+recovery returns) cannot be fitted exactly.  When row norms differ between shapes, (8)
+fits part of the shrinkage by compressing the per-shape row scales, so its minimizer is
+biased towards the shrunk input (it keeps 50-60 % of the shrinkage for row-norm spread 0.3,
+see ``tests/test_latent.py::test_shrunk_noisy_network``); the structure (L, ranks, supports,
+orthogonality) is unaffected.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from functools import partial
+
+import numpy as np
+
+from ..errors import InputError
+
+__all__ = [
+    "LatentResult",
+    "extract_latent",
+    "latent_maps",
+    "latent_objective",
+    "pinv_differential",
+    "initial_latent",
+    "joint_diagonalize",
+]
+
+log = logging.getLogger("fmapflow.network")
+
+_TINY = 1e-300
+
+
+@dataclass(frozen=True, eq=False)
+class LatentResult:
+    """Output of :func:`extract_latent`.
+
+    Attributes
+    ----------
+    Y : ndarray, shape (N, L, K)
+        Latent maps ``Y_i`` (F_i -> latent space), zero beyond column K_i.
+    Y_pinv : ndarray, shape (N, K, L)
+        Their pseudo-inverses (rank threshold ``rank_tol``), zero beyond row K_i.
+    latent_dim : int
+        L, the number of singular values of X* kept by (9).
+    objective : ndarray, shape (iterations + 1,)
+        Value of (8) at the initialization and after every accepted Gauss-Newton step.
+    iterations : int
+        Accepted Gauss-Newton steps.
+    converged : bool
+        Whether the stopping rule was met before ``max_iter``.
+    support : ndarray of bool, shape (N, L)
+        ``support[i, l]``: latent function l is present on shape i, i.e. row l of ``Y_i`` has
+        norm ``> support_tol`` times the largest row norm of ``Y_i``.
+    ranks : ndarray of int, shape (N,)
+        Numerical rank of every ``Y_i``.
+    singular_values : ndarray, shape (L,)
+        The singular values of X* kept by (9).
+    time : float
+        Wall-clock seconds.
+    """
+
+    Y: np.ndarray
+    Y_pinv: np.ndarray
+    latent_dim: int
+    objective: np.ndarray
+    iterations: int
+    converged: bool
+    support: np.ndarray
+    ranks: np.ndarray
+    singular_values: np.ndarray
+    time: float
+
+
+# --------------------------------------------------------------------------------------------
+# Per-shape SVD frames and the pseudo-inverse differential (supplemental Proposition 1)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Frames:
+    """Batched compact SVD data of a stack of matrices ``A`` (N, L, K) cut to their ranks."""
+
+    pinv: np.ndarray  # (N, K, L)   A^+
+    Pu: np.ndarray  # (N, L, L)     A A^+   (projector on the column space)
+    Pv: np.ndarray  # (N, K, K)     A^+ A   (projector on the row space)
+    ranks: np.ndarray  # (N,)
+    trunc: np.ndarray  # (N, L, K)  A cut to its numerical rank
+
+
+def _frames(A: np.ndarray, rank_tol: float) -> _Frames:
+    U, s, Vt = np.linalg.svd(A, full_matrices=False)
+    keep = s > rank_tol * s[:, :1]
+    inv_s = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
+    U1 = U * keep[:, None, :]
+    V1 = np.swapaxes(Vt, 1, 2) * keep[:, None, :]
+    pinv = (V1 * inv_s[:, None, :]) @ np.swapaxes(U, 1, 2)
+    trunc = (U1 * s[:, None, :]) @ Vt
+    return _Frames(
+        pinv=pinv,
+        Pu=U1 @ np.swapaxes(U1, 1, 2),
+        Pv=V1 @ np.swapaxes(V1, 1, 2),
+        ranks=keep.sum(1),
+        trunc=trunc,
+    )
+
+
+def _dpinv(fr: _Frames, dA: np.ndarray) -> np.ndarray:
+    """First-order change of ``A^+`` for a rank-preserving ``dA`` (D22 = 0), batched.
+
+    Proposition 1 in the SVD frame is, written back in the original coordinates,
+    ``dA^+ = -A^+ dA A^+ + A^+ A^+T dA^T (I - A A^+) + (I - A^+ A) dA^T A^+T A^+``
+    (the three terms are the D11, D21 and D12 blocks of the proposition).
+    """
+    Ap = fr.pinv
+    ApT = np.swapaxes(Ap, 1, 2)
+    dAT = np.swapaxes(dA, 1, 2)
+    t1 = -Ap @ dA @ Ap
+    t2 = (Ap @ ApT) @ (dAT - dAT @ fr.Pu)
+    t3 = (dAT - fr.Pv @ dAT) @ (ApT @ Ap)
+    return t1 + t2 + t3
+
+
+def _project_tangent(fr: _Frames, d: np.ndarray, colmask: np.ndarray) -> np.ndarray:
+    """Remove the D22 block (``(I - A A^+) d (I - A^+ A)``) and the padded columns."""
+    d = d * colmask
+    return d - (d - fr.Pu @ d) + (d - fr.Pu @ d) @ fr.Pv
+
+
+def pinv_differential(A: np.ndarray, dA: np.ndarray, *, rank_tol: float = 1e-2) -> np.ndarray:
+    """First-order change of the pseudo-inverse (supplemental Proposition 1).
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, m) or (N, n, m)
+        Matrix (or stack); its numerical rank r counts singular values
+        ``> rank_tol * sigma_max``.
+    dA : ndarray, same shape as A
+        Perturbation.  Its ``D22`` block ``(I - A A^+) dA (I - A^+ A)`` is discarded: the
+        differential is only defined for rank-preserving perturbations.
+    rank_tol : float
+        Relative rank threshold.
+
+    Returns
+    -------
+    ndarray, shape (m, n) or (N, m, n)
+        ``d(A^+)`` with ``(A + t dA)^+ = A^+ + t d(A^+) + O(t^2)`` when ``D22 = 0``.
+    """
+    A = np.asarray(A, dtype=float)
+    dA = np.asarray(dA, dtype=float)
+    single = A.ndim == 2
+    if single:
+        A, dA = A[None], dA[None]
+    fr = _frames(A, rank_tol)
+    ones = np.ones((1, 1, A.shape[2]))
+    out = _dpinv(fr, _project_tangent(fr, dA, ones))
+    return out[0] if single else out
+
+
+def latent_maps(
+    Y: np.ndarray, basis_sizes: np.ndarray | None = None, *, rank_tol: float = 1e-2
+) -> np.ndarray:
+    """Pseudo-inverses ``Y_i^+`` of the latent maps with a relative rank threshold.
+
+    Parameters
+    ----------
+    Y : ndarray, shape (N, L, K)
+        Latent maps, zero beyond column K_i.
+    basis_sizes : ndarray of int, shape (N,), optional
+        K_i; columns beyond K_i are zeroed first (default: all K).
+    rank_tol : float
+        Singular values ``<= rank_tol * sigma_max(Y_i)`` are treated as zero.
+
+    Returns
+    -------
+    Y_pinv : ndarray, shape (N, K, L)
+        So that ``X_ij = Y_pinv[j] @ Y[i]`` (paper eq. 4-5).
+    """
+    Y = np.asarray(Y, dtype=float)
+    if Y.ndim != 3:
+        raise ValueError(f"Y must have shape (N, L, K), got {Y.shape}")
+    if basis_sizes is not None:
+        Y = Y * _colmask(np.asarray(basis_sizes), Y.shape[2])
+    return _frames(Y, rank_tol).pinv
+
+
+# --------------------------------------------------------------------------------------------
+# Objective (8) and initialization (9)
+# --------------------------------------------------------------------------------------------
+
+
+def _colmask(basis_sizes: np.ndarray, K: int) -> np.ndarray:
+    return (np.arange(K)[None, :] < basis_sizes[:, None]).astype(float)[:, None, :]
+
+
+def _stack_rows(Y_pinv: np.ndarray) -> np.ndarray:
+    """``[Y_1^+; ...; Y_N^+]`` as (N K, L)."""
+    N, K, L = Y_pinv.shape
+    return Y_pinv.reshape(N * K, L)
+
+
+def _stack_cols(Y: np.ndarray) -> np.ndarray:
+    """``[Y_1 ... Y_N]`` as (L, N K)."""
+    N, L, K = Y.shape
+    return np.swapaxes(Y, 0, 1).reshape(L, N * K)
+
+
+def _unstack_cols(Z: np.ndarray, N: int) -> np.ndarray:
+    """(L, N K) -> (N, L, K)."""
+    L = Z.shape[0]
+    return np.swapaxes(Z.reshape(L, N, -1), 0, 1)
+
+
+def _offdiag(G: np.ndarray) -> np.ndarray:
+    L = G.shape[-1]
+    return G * (1.0 - np.eye(L))
+
+
+def latent_objective(
+    X: np.ndarray, Y: np.ndarray, Y_pinv: np.ndarray, *, mu: float = 100.0
+) -> tuple[float, float]:
+    """The two terms of (8): ``sum_ij ||X_ij - Y_j^+ Y_i||^2`` and the orthogonality penalty.
+
+    Parameters
+    ----------
+    X : ndarray, shape (N K, N K)
+        Padded map matrix (block row j, block column i holds X_ij).
+    Y : ndarray, shape (N, L, K)
+    Y_pinv : ndarray, shape (N, K, L)
+    mu : float
+        Weight of the penalty.
+
+    Returns
+    -------
+    data, penalty : float
+        (8) is ``data + penalty``; ``penalty = mu sum_i sum_{k<l} (y_ik . y_il)^2``.
+    """
+    R = X - _stack_rows(Y_pinv) @ _stack_cols(Y)
+    G = Y @ np.swapaxes(Y, 1, 2)
+    return float(np.vdot(R, R)), 0.5 * mu * float(np.sum(_offdiag(G) ** 2))
+
+
+def _check_X(X: np.ndarray, basis_sizes) -> tuple[np.ndarray, np.ndarray]:
+    X = np.asarray(X, dtype=float)
+    ks = np.asarray(basis_sizes)
+    if ks.ndim != 1 or ks.size == 0 or not np.issubdtype(ks.dtype, np.integer):
+        raise InputError(f"basis_sizes must be a non-empty 1-D integer array, got {ks!r}")
+    N = ks.size
+    K = int(ks.max())
+    if ks.min() < 1:
+        raise InputError("basis_sizes must be positive")
+    if X.shape != (N * K, N * K):
+        raise InputError(
+            f"X must be the padded ({N * K}, {N * K}) map matrix of {N} shapes with "
+            f"K = {K}, got shape {X.shape}"
+        )
+    if not np.all(np.isfinite(X)):
+        raise InputError("X holds NaN or inf")
+    if np.all(ks == K):
+        return X, ks.astype(np.int64)  # read only below: no copy of the (N K)^2 matrix
+    # Padded rows/columns carry no map: zero them so they cannot leak into the factors.
+    valid = (np.arange(K)[None, :] < ks[:, None]).ravel().astype(float)
+    return X * valid[:, None] * valid[None, :], ks.astype(np.int64)
+
+
+def _top_singular(
+    X: np.ndarray, sigma_cut: float, *, oversample: int = 10, power: int = 2, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Singular values ``>= sigma_cut * sigma_max`` of X and their right singular vectors.
+
+    Randomized range finder with power iterations (Halko, Martinsson & Tropp 2011), with the
+    sketch size doubled until the smallest computed singular value falls below the cut, so
+    that every value above it has been captured; dense SVD when the sketch would be large.
+    Costs a few ``(N K)^2 x k`` products instead of an ``O((N K)^3)`` full SVD.
+    """
+    n = X.shape[1]
+    rng = np.random.default_rng(seed)
+    k = min(n, 48)
+    while True:
+        if 3 * (k + oversample) >= n:
+            _, s, Vt = np.linalg.svd(X, full_matrices=False)
+            break
+        Qm, _ = np.linalg.qr(X @ rng.standard_normal((n, k + oversample)))
+        for _ in range(power):
+            Qm, _ = np.linalg.qr(X.T @ Qm)
+            Qm, _ = np.linalg.qr(X @ Qm)
+        _, s, Vt = np.linalg.svd(Qm.T @ X, full_matrices=False)
+        if s[k - 1] < sigma_cut * s[0]:
+            break
+        k *= 2
+    keep = s >= sigma_cut * s[0]
+    return s[keep], Vt[keep]
+
+
+def initial_latent(
+    X: np.ndarray, basis_sizes, *, sigma_cut: float = 0.1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Initialization (9): ``(Y_1 ... Y_N) = Sigma^(1/2) V^T`` from the SVD of X*.
+
+    Parameters
+    ----------
+    X : ndarray, shape (N K, N K)
+    basis_sizes : array_like of int, shape (N,)
+    sigma_cut : float
+        Singular values below ``sigma_cut * sigma_max`` are dropped; the rest give L.
+
+    Returns
+    -------
+    Y : ndarray, shape (N, L, K)
+    sigma : ndarray, shape (L,)
+        The kept singular values.
+    """
+    X, ks = _check_X(X, basis_sizes)
+    if not 0 < sigma_cut < 1:
+        raise InputError(f"sigma_cut must be in (0, 1), got {sigma_cut}")
+    if not np.any(X):
+        raise InputError("X is zero: no map to factor")
+    s, Vt = _top_singular(X, sigma_cut)
+    Y = _unstack_cols(np.sqrt(s)[:, None] * Vt, ks.size)
+    return Y * _colmask(ks, Y.shape[2]), s
+
+
+def _round_robin(L: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Rounds of disjoint index pairs covering every pair once (circle method)."""
+    n = L + (L % 2)
+    idx = list(range(n))
+    rounds = []
+    for _ in range(n - 1):
+        p = np.array(idx[: n // 2])
+        q = np.array(idx[n // 2 :][::-1])
+        ok = (p < L) & (q < L)
+        rounds.append((p[ok], q[ok]))
+        idx = [idx[0], idx[-1], *idx[1:-1]]
+    return rounds
+
+
+def joint_diagonalize(
+    A: np.ndarray, *, tol: float = 1e-12, max_sweeps: int = 100, warm_start: bool = True
+) -> tuple[np.ndarray, int]:
+    """Orthogonal joint approximate diagonalization of symmetric matrices (Jacobi rotations).
+
+    Minimizes ``sum_i ||off(O^T A_i O)||_F^2`` over orthogonal O by sweeps of Givens
+    rotations (Cardoso & Souloumiac 1996): for a pair (p, q) the rotation angle ``theta``
+    with ``(cos 2theta, sin 2theta)`` the principal eigenvector of ``sum_i h_i h_i^T``,
+    ``h_i = (A_i[p,p] - A_i[q,q], 2 A_i[p,q])``, is the exact minimizer over that plane.
+    Disjoint pairs are rotated together (round-robin ordering), one batched product each.
+
+    Parameters
+    ----------
+    A : ndarray, shape (N, L, L)
+        Symmetric matrices.
+    tol : float
+        A sweep whose rotations all have ``|sin theta| < tol`` ends the iteration.
+    max_sweeps : int
+    warm_start : bool
+        Start from the eigenvectors of a fixed random combination ``sum_i w_i A_i``, which
+        are already the answer for exactly jointly diagonalizable input with distinct
+        eigenvalue profiles; the sweeps then only polish.
+
+    Returns
+    -------
+    O : ndarray, shape (L, L)
+        Orthogonal; ``O^T A_i O`` is approximately diagonal.
+    sweeps : int
+    """
+    A = np.array(A, dtype=float)
+    N, L, _ = A.shape
+    O = np.eye(L)
+    if warm_start and L > 1:
+        w = np.random.default_rng(12345).standard_normal(N)
+        _, O = np.linalg.eigh(np.tensordot(w, A, axes=1))
+        A = np.swapaxes(O, 0, 1)[None] @ A @ O[None]
+    rounds = _round_robin(L)
+    sweeps = 0
+    for sweeps in range(1, max_sweeps + 1):  # noqa: B007 - returned
+        biggest = 0.0
+        for p, q in rounds:
+            if p.size == 0:
+                continue
+            h1 = A[:, p, p] - A[:, q, q]  # (N, npairs)
+            h2 = 2.0 * A[:, p, q]
+            g11 = np.sum(h1 * h1, 0)
+            g22 = np.sum(h2 * h2, 0)
+            g12 = np.sum(h1 * h2, 0)
+            theta = 0.25 * np.arctan2(2.0 * g12, g11 - g22)
+            c, s = np.cos(theta), np.sin(theta)
+            biggest = max(biggest, float(np.abs(s).max()))
+            Rm = np.eye(L)
+            Rm[p, p] = c
+            Rm[q, q] = c
+            Rm[p, q] = -s
+            Rm[q, p] = s
+            A = Rm.T[None] @ A @ Rm[None]
+            O = O @ Rm
+        if biggest < tol:
+            break
+    return O, sweeps
+
+
+def _balance(Y: np.ndarray, rank_tol: float) -> np.ndarray:
+    """Scale each latent function so that ``sum_i ||Y_i^+ e_l||^2 = sum_i ||e_l^T Y_i||^2``.
+
+    A common overall scale never changes the maps ``Y_j^+ Y_i``; a common per-function
+    scaling does not either when the ``Y_i`` are row-orthogonal with zero rows (it commutes
+    with every ``Y_i Y_i^+``), which is the structure (8) drives to.  This picks the balanced
+    representative, fixing the gauge in which the penalty of (8) is measured.
+    """
+    Yp = _frames(Y, rank_tol).pinv
+    q = np.sum(Y**2, axis=(0, 2))
+    p = np.sum(Yp**2, axis=(0, 1))
+    ok = (q > _TINY) & (p > _TINY)
+    d = np.where(ok, (np.where(ok, p, 1.0) / np.where(ok, q, 1.0)) ** 0.25, 1.0)
+    return Y * d[None, :, None]
+
+
+def _unmix(Y0: np.ndarray, sigma: np.ndarray, rank_tol: float) -> tuple[np.ndarray, int]:
+    """Common rotation of the latent space making every ``Y_i`` row-orthogonal (see module)."""
+    Vt = Y0 / np.sqrt(sigma)[None, :, None]  # blocks of V^T: sum_i V_i V_i^T = I
+    G = Vt @ np.swapaxes(Vt, 1, 2)
+    O, sweeps = joint_diagonalize(G)
+    Y = np.swapaxes(O, 0, 1)[None] @ Vt
+    return _balance(Y, rank_tol), sweeps
+
+
+# --------------------------------------------------------------------------------------------
+# Gauss-Newton with block-Jacobi normal equations (supplemental section 2)
+# --------------------------------------------------------------------------------------------
+
+
+def _bdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per-shape Frobenius inner products of two (N, ., .) stacks."""
+    return np.einsum("nij,nij->n", a, b)
+
+
+def _corner(A: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Copy the leading ``min`` x ``min`` corner of a stack into zeros of another shape."""
+    out = np.zeros((A.shape[0], *shape))
+    m = min(A.shape[1], A.shape[2], *shape)
+    out[:, :m, :m] = A[:, :m, :m]
+    return out
+
+
+class _Linearization:
+    """Block-diagonal Gauss-Newton system of (8) at Y, in every shape's own SVD frame.
+
+    With ``Y_i = U_i S_i V_i^T`` (full SVD, rank r_i) a perturbation is ``dY_i = U_i D_i V_i^T``
+    with ``D22 = 0`` (Proposition 1).  In this frame ``Y Y^+`` and ``Y^+ Y`` are diagonal
+    masks and the differential of the pseudo-inverse, ``E = V^T dY^+ U`` (K x L), is an
+    entrywise scaling ``T(D)``: ``E11 = -S^-1 D11 S^-1``, ``E12 = S^-2 D21^T``,
+    ``E21 = D12^T S^-2``.  Applying the block of shape i of the normal matrix then costs a few
+    small products, batched over all shapes:
+
+    * source terms ``sum_j ||R_ij - Y_j^+ dY_i||^2``: ``A_i D``,
+      ``A_i = U^T (sum_j Y_j^+T Y_j^+) U``;
+    * target terms ``sum_j ||R_ji - dY_i^+ Y_j||^2``: ``T^*(T(D) M_i)``,
+      ``M_i = U^T (sum_j Y_j Y_j^T) U``;
+    * the cross term of the diagonal block (i, i), where both factors move: ``-2 S^-2 D11``;
+    * the penalty: ``mu U^T off(dY Y^T + Y dY^T) Y V`` (off-diagonal in latent coordinates);
+    * the damping ``gamma D``.
+
+    (Here R_ij denotes the residual block of the map i -> j.)  The right-hand side needs the
+    residual ``R = X* - Y^+ Y`` only through ``P^T R`` and ``R Q^T``.
+    """
+
+    def __init__(self, Y, X, colmask, mu, rank_tol):
+        N, L, K = Y.shape
+        self.N, self.L, self.K, self.mu = N, L, K, mu
+        U, s, Vt = np.linalg.svd(Y, full_matrices=True)
+        m = s.shape[1]
+        keep = s > rank_tol * s[:, :1]
+        self.ranks = keep.sum(1)
+        sig = np.where(keep, s, 0.0)
+        isig = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
+        self.U, self.Vt, self.sig = U, Vt, sig
+        UT = np.swapaxes(U, 1, 2)
+        V = np.swapaxes(Vt, 1, 2)
+        # Truncated Y and its pseudo-inverse.
+        self.Y = (U[:, :, :m] * sig[:, None, :]) @ Vt[:, :m, :]
+        self.Yp = (V[:, :, :m] * isig[:, None, :]) @ UT[:, :m, :]
+        isL = np.zeros((N, L))
+        isL[:, :m] = isig
+        isK = np.zeros((N, K))
+        isK[:, :m] = isig
+        rowr = np.arange(L)[None, :] < self.ranks[:, None]
+        colr = np.arange(K)[None, :] < self.ranks[:, None]
+        self.m11 = rowr[:, :, None] & colr[:, None, :]
+        self.free = (rowr[:, :, None] | colr[:, None, :]).astype(float)  # not the D22 block
+        # Entrywise coefficients of T in E-space (N, K, L).
+        self.c11 = -isK[:, :, None] * isL[:, None, :]
+        self.c12 = (isK**2)[:, :, None] * (~rowr)[:, None, :] + (~colr)[:, :, None] * (
+            isL**2
+        )[:, None, :]
+        self.cross = -2.0 * self.m11 * (isL**2)[:, :, None]
+        # Padded columns must stay zero: D -> D V^T diag(mask) V (commutes with the D22 mask).
+        self.Ppad = None if colmask.all() else Vt @ (colmask[:, 0, :, None] * V)
+
+        self.P = _stack_rows(self.Yp)
+        self.Q = _stack_cols(self.Y)
+        self.R = self.P @ self.Q
+        np.subtract(X, self.R, out=self.R)  # in place: R is the one (N K)^2 array we keep
+        G = self.Y @ np.swapaxes(self.Y, 1, 2)
+        self.offG = _offdiag(G)
+        self.f = float(np.vdot(self.R, self.R)) + 0.5 * mu * float(np.sum(self.offG**2))
+
+    def prepare(self) -> None:
+        """Frame matrices A_i, M_i, the right-hand side ``J^T r`` and the diagonal."""
+        N, L, K, mu = self.N, self.L, self.K, self.mu
+        U, Vt = self.U, self.Vt
+        UT = np.swapaxes(U, 1, 2)
+        V = np.swapaxes(Vt, 1, 2)
+        self.A0 = A0 = self.P.T @ self.P
+        self.M0 = M0 = self.Q @ self.Q.T
+        self.A = UT @ A0[None] @ U
+        self.M = UT @ M0[None] @ U
+        # J^T r: source part P^T R, target part (R Q^T) pulled back through dpinv, penalty.
+        self.PtR = self.P.T @ self.R
+        self.RQt = self.R @ self.Q.T
+        b_src = _unstack_cols(self.PtR, N)
+        g_tgt = self.RQt.reshape(N, K, L)
+        b = UT @ (b_src - mu * (self.offG @ self.Y)) @ V + self._Tadj(Vt @ g_tgt @ U)
+        self.b = self.project(b)
+        # Diagonal of the normal matrix (without damping), for preconditioning.
+        Ad = np.einsum("nii->ni", self.A)
+        Md = np.einsum("nii->ni", self.M)
+        MdK = np.zeros((N, K))
+        m = min(L, K)
+        MdK[:, :m] = Md[:, :m]
+        c11 = np.swapaxes(self.c11, 1, 2)
+        c12 = np.swapaxes(self.c12, 1, 2)
+        tgt = c11**2 * MdK[:, None, :] + c12**2 * Md[:, :, None]
+        U2 = U**2
+        W = np.swapaxes(U2, 1, 2) @ U2  # W_ab = sum_k U_ka^2 U_kb^2
+        sigK = np.zeros((N, K))
+        sigK[:, : self.sig.shape[1]] = self.sig
+        pen = mu * sigK[:, None, :] ** 2 * (1.0 + _corner(np.eye(L)[None] - 2.0 * W, (L, K)))
+        self.diag = Ad[:, :, None] + tgt + self.cross + pen
+        self.scale = float(np.mean(self.diag[self.free > 0]))
+
+    def project(self, D):
+        """Onto the admissible perturbations: ``D22 = 0`` and zero padded columns."""
+        if self.Ppad is not None:
+            D = D @ self.Ppad
+        return D * self.free
+
+    def _T(self, D):
+        """``E = V^T dY^+ U`` for ``dY = U D V^T`` (Proposition 1 in the frame), (N, K, L)."""
+        return self.c11 * _corner(D, (self.K, self.L)) + self.c12 * np.swapaxes(D, 1, 2)
+
+    def _Tadj(self, E):
+        """Adjoint of :meth:`_T`."""
+        return _corner(self.c11 * E, (self.L, self.K)) + np.swapaxes(self.c12 * E, 1, 2)
+
+    def _pen_lin(self, D):
+        """``U^T off(dY Y^T + Y dY^T) U`` for ``dY = U D V^T`` (N, L, L), and its ``S``."""
+        Z = np.zeros((self.N, self.L, self.L))
+        m = self.sig.shape[1]
+        Z[:, :, :m] = D[:, :, :m] * self.sig[:, None, :]
+        S = self.U @ Z @ np.swapaxes(self.U, 1, 2)
+        return _offdiag(S + np.swapaxes(S, 1, 2))
+
+    def hess(self, D, damp):
+        """Block-diagonal normal matrix (+ damping) applied to D, all shapes at once."""
+        out = self.A @ D + self._Tadj(self._T(D) @ self.M) + self.cross * D + damp * D
+        W = np.swapaxes(self.U, 1, 2) @ self._pen_lin(D) @ self.U
+        m = self.sig.shape[1]
+        out[:, :, :m] += self.mu * W[:, :, :m] * self.sig[:, None, :]
+        return self.project(out)
+
+    def to_original(self, D):
+        return self.U @ D @ self.Vt
+
+    def model_step(self, D):
+        """Minimizer of the full GN model of (8) along ``dY = U D V^T`` (cross terms kept)."""
+        dY = self.to_original(D)
+        dYp = np.swapaxes(self.Vt, 1, 2) @ self._T(D) @ np.swapaxes(self.U, 1, 2)
+        dP, dQ = _stack_rows(dYp), _stack_cols(dY)
+        # J d = dP Q + P dQ; its inner products reduce to L x L matrices, so the (N K)^2
+        # product is never formed: <R, J d> = <R Q^T, dP> + <P^T R, dQ>, and
+        # ||J d||^2 = <dP^T dP, Q Q^T> + 2 <P^T dP, dQ Q^T> + <P^T P, dQ dQ^T>.
+        r_jd = float(np.vdot(self.RQt, dP)) + float(np.vdot(self.PtR, dQ))
+        jd2 = (
+            float(np.vdot(dP.T @ dP, self.M0))
+            + 2.0 * float(np.vdot(self.P.T @ dP, dQ @ self.Q.T))
+            + float(np.vdot(self.A0, dQ @ dQ.T))
+        )
+        Ld = self._pen_lin(D)  # in latent coordinates: off(dY Y^T + Y dY^T)
+        num = r_jd - 0.5 * self.mu * float(np.vdot(self.offG, Ld))
+        den = jd2 + 0.5 * self.mu * float(np.vdot(Ld, Ld))
+        return num / den if den > 0 else 1.0, dY
+
+
+def _pcg(H, b, Minv, max_iter: int, rtol: float) -> tuple[np.ndarray, int]:
+    """Batched preconditioned conjugate gradients, one independent system per shape."""
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = Minv * r
+    p = z.copy()
+    rz = _bdot(r, z)
+    target = rtol**2 * _bdot(r, r)
+    k = 0
+    for k in range(1, max_iter + 1):  # noqa: B007 - returned
+        active = _bdot(r, r) > target
+        if not active.any():
+            k -= 1
+            break
+        Hp = H(p)
+        pHp = _bdot(p, Hp)
+        ok = active & (pHp > 0)
+        a = np.where(ok, rz / np.where(ok, pHp, 1.0), 0.0)[:, None, None]
+        x += a * p
+        r -= a * Hp
+        z = Minv * r
+        rz_new = _bdot(r, z)
+        beta = np.where(ok, rz_new / np.where(rz > 0, rz, 1.0), 0.0)[:, None, None]
+        p = z + beta * p
+        rz = rz_new
+    return x, k
+
+
+def extract_latent(
+    X: np.ndarray,
+    basis_sizes,
+    *,
+    sigma_cut: float = 0.1,
+    mu: float = 100.0,
+    gamma: float = 1e-4,
+    max_iter: int = 50,
+    tol: float = 1e-4,
+    init: str = "jd",
+    rank_tol: float = 1e-2,
+    support_tol: float = 0.1,
+    cg_iter: int = 30,
+    cg_tol: float = 1e-2,
+    verbose: bool = False,
+) -> LatentResult:
+    """Extract latent bases ``Y_i`` with ``X*_ij ~ Y_j^+ Y_i`` by minimizing (8).
+
+    Parameters
+    ----------
+    X : ndarray, shape (N K, N K)
+        Map matrix X* (e.g. the solution of (7)), padded to ``K = max K_i``; block row j,
+        block column i holds ``X*_ij`` (K_j x K_i).  Padded rows/columns are ignored.
+    basis_sizes : array_like of int, shape (N,)
+        K_i.
+    sigma_cut : float
+        Relative singular-value cut of (9); determines L.
+    mu : float
+        Weight of the row-orthogonality penalty of (8) (paper: 100).
+    gamma : float
+        Initial Levenberg-Marquardt damping ``gamma ||dY||^2``, relative to the mean diagonal
+        of the Gauss-Newton matrix; divided by 3 after an accepted step, multiplied by 10
+        after a rejected one.
+    max_iter : int
+        Maximum Gauss-Newton steps.
+    tol : float
+        Stop when an accepted step decreases (8) by less than ``tol`` times its value, or
+        when (8) is below ``1e-24 ||X||_F^2`` (an exact factorization).
+    init : {"jd", "svd"}
+        ``"svd"``: (9) only.  ``"jd"``: (9) followed by the common un-mixing rotation
+        (joint diagonalization of the shapes' Gram matrices, see the module docstring).
+    rank_tol : float
+        Relative singular-value threshold of the numerical rank of each ``Y_i``.
+    support_tol : float
+        Row l of ``Y_i`` is "present" if its norm exceeds ``support_tol`` times the largest
+        row norm of ``Y_i``.
+    cg_iter, cg_tol : int, float
+        Batched preconditioned conjugate gradients: budget and relative residual tolerance
+        per Gauss-Newton step (an inexact Newton step; acceptance keeps (8) monotone).
+    verbose : bool
+        Log every iteration at INFO level (otherwise DEBUG).
+
+    Returns
+    -------
+    LatentResult
+    """
+    t0 = time.perf_counter()
+    if init not in ("jd", "svd"):
+        raise InputError(f"init must be 'jd' or 'svd', got {init!r}")
+    for name, value, ok in (
+        ("mu", mu, mu >= 0),
+        ("gamma", gamma, gamma > 0),
+        ("rank_tol", rank_tol, 0 < rank_tol < 1),
+        ("support_tol", support_tol, 0 <= support_tol < 1),
+        ("max_iter", max_iter, max_iter >= 0),
+        ("cg_iter", cg_iter, cg_iter >= 1),
+    ):
+        if not ok:
+            raise InputError(f"{name}={value!r} is out of range")
+    X, ks = _check_X(X, basis_sizes)
+    N, K = ks.size, int(ks.max())
+    say = log.info if verbose else log.debug
+    colmask = _colmask(ks, K)
+
+    Y, sigma = initial_latent(X, ks, sigma_cut=sigma_cut)
+    L = Y.shape[1]
+    say("latent extraction: N=%d K=%d L=%d (sigma %.3g..%.3g)", N, K, L, sigma[0], sigma[-1])
+    if init == "jd":
+        Y, sweeps = _unmix(Y, sigma, rank_tol)
+        say("joint diagonalization: %d sweeps", sweeps)
+    floor = 1e-24 * float(np.vdot(X, X))
+
+    def linearize(Y):
+        # Retraction: cut to the numerical rank (inside _Linearization), and fix the scale
+        # gauge (see _balance), which (8)'s data term does not see.
+        return _Linearization(_balance(Y, rank_tol), X, colmask, mu, rank_tol)
+
+    lin = linearize(Y)
+    history = [lin.f]
+    lam = gamma
+    converged = lin.f <= floor
+    it = 0
+    while not converged and it < max_iter:
+        it += 1
+        lin.prepare()
+        accepted = False
+        while lam <= 1e6:
+            damp = lam * lin.scale
+            Minv = lin.free / (lin.diag + damp)
+            D, n_cg = _pcg(partial(lin.hess, damp=damp), lin.b, Minv, cg_iter, cg_tol)
+            alpha, dY = lin.model_step(D)
+            alpha = min(alpha, 1.0) if alpha > 0 else 1.0
+            trial = linearize(lin.Y + alpha * dY)
+            if trial.f < lin.f:
+                accepted = True
+                break
+            lam *= 10.0
+        if not accepted:
+            say("GN: no decrease found (damping %.1e): stop", lam)
+            converged = True
+            break
+        rel = (lin.f - trial.f) / lin.f
+        say(
+            "GN %3d: f=%.6e  rel.dec=%.2e  alpha=%.3f  damp=%.1e  cg=%d",
+            it, trial.f, rel, alpha, lam, n_cg,
+        )
+        lin = trial
+        history.append(lin.f)
+        lam = max(lam / 3.0, 1e-12)
+        converged = rel < tol or lin.f <= floor
+
+    Yt = lin.Y
+    norms = np.linalg.norm(Yt, axis=2)
+    support = norms > support_tol * norms.max(axis=1, keepdims=True)
+    elapsed = time.perf_counter() - t0
+    say("latent extraction done: %d steps, f=%.3e, %.2fs", len(history) - 1, lin.f, elapsed)
+    return LatentResult(
+        Y=Yt,
+        Y_pinv=lin.Yp,
+        latent_dim=L,
+        objective=np.asarray(history),
+        iterations=len(history) - 1,
+        converged=bool(converged),
+        support=support,
+        ranks=lin.ranks,
+        singular_values=sigma,
+        time=elapsed,
+    )
