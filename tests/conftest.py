@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+import os
 
-import numpy as np
-import pytest
-import trimesh
+# Single-threaded BLAS: on a shared 2-core box, threaded OpenBLAS makes the many small
+# linear-algebra calls of the tests far slower.  Must run before numpy is imported.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from fmapflow.geometry import Shape, shape_from_arrays
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import trimesh  # noqa: E402
+
+from fmapflow.geometry import Shape, shape_from_arrays  # noqa: E402
 
 
 def _write_off(path: Path, vertices, faces, *, header: str = "OFF", edges: int = 0) -> Path:
