@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["PairCorrespondences", "load_correspondences", "default_lambda"]
+__all__ = ["PairCorrespondences", "load_correspondences", "default_lambda", "lambda_zero"]
 
 
 @dataclass(frozen=True)
@@ -204,9 +204,59 @@ def load_correspondences(path: str | Path) -> PairCorrespondences:
     )
 
 
-def default_lambda(corr: PairCorrespondences) -> float:
-    """The paper's weight of the data term in (7): ``1 / sqrt(D)``, D = mean degree."""
-    return 1.0 / np.sqrt(max(corr.degree(), 1.0))
+def lambda_zero(corr: PairCorrespondences, *, iters: int = 50, seed: int = 0) -> float:
+    """The weight at and below which X = 0 solves (7).
+
+    From the optimality condition of (7) at X = 0: the zero matrix is optimal iff
+    ``lam * ||A^*(G)||_2 <= 1``, where A maps X to the residual blocks ``X_ij C_ij`` and G
+    holds the unit columns ``d / ||d||`` of the D_ij (the subgradient of the L2,1 term at
+    X = 0).  So ``lambda_zero = 1 / ||A^*(G)||_2``, the analogue of the lasso's lambda_max.
+    The operator norm is estimated by power iteration on block arrays (no dense NK x NK
+    matrix).
+    """
+    N, K = corr.n_shapes, corr.K
+    norms = np.linalg.norm(corr.D, axis=1, keepdims=True)
+    G = np.divide(corr.D, norms, out=np.zeros_like(corr.D), where=norms > 0)
+    B = np.einsum("pkm,plm->pkl", G, corr.C)  # block (j, i) of A^*(G), (P, K, K)
+    i_idx, j_idx = corr.pairs[:, 0], corr.pairs[:, 1]
+
+    def apply(v):  # A^*(G) @ v, v (N, K)
+        out = np.zeros((N, K))
+        np.add.at(out, j_idx, np.einsum("pkl,pl->pk", B, v[i_idx]))
+        return out
+
+    def apply_t(u):
+        out = np.zeros((N, K))
+        np.add.at(out, i_idx, np.einsum("pkl,pk->pl", B, u[j_idx]))
+        return out
+
+    v = np.random.default_rng(seed).standard_normal((N, K))
+    sigma = 0.0
+    for _ in range(iters):
+        v /= np.linalg.norm(v)
+        w = apply_t(apply(v))
+        new = float(np.sqrt(np.linalg.norm(w)))
+        v = w
+        if abs(new - sigma) <= 1e-6 * new:
+            sigma = new
+            break
+        sigma = new
+    return 1.0 / sigma if sigma > 0 else np.inf
+
+
+def default_lambda(corr: PairCorrespondences, *, floor: float = 4.0) -> float:
+    """Default weight of the data term in (7).
+
+    The paper's value ``1 / sqrt(D)`` (D = mean vertex degree of the pair graph), kept at
+    least ``floor * lambda_zero(corr)``.  On small graphs (D below ~10) the paper's value
+    is within a small factor of :func:`lambda_zero`, where the nuclear norm wins and the
+    solution collapses toward zero (measured: N = 2 gives maps 50 % too small at
+    lam = 2.3 lambda_zero, exact ones at 3.4 lambda_zero).  A larger lam only moves (7)
+    toward per-pair robust L2,1 regression, which keeps its outlier rejection; on larger
+    graphs the paper's value is the larger one and is used unchanged.
+    """
+    paper = 1.0 / np.sqrt(max(corr.degree(), 1.0))
+    return float(max(paper, floor * lambda_zero(corr)))
 
 
 def _as_list(A, P, name, fail):
