@@ -14,7 +14,10 @@ def get_logger(name: str) -> logging.Logger:
 
 def configure(verbosity: int = 0) -> None:
     """Configure root logging for command-line use: 0 = INFO, >=1 = DEBUG, <0 = WARNING."""
-    level = logging.INFO if verbosity == 0 else (logging.DEBUG if verbosity > 0 else logging.WARNING)
+    if verbosity == 0:
+        level = logging.INFO
+    else:
+        level = logging.DEBUG if verbosity > 0 else logging.WARNING
     logging.basicConfig(
         level=level,
         format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",

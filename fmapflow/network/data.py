@@ -244,16 +244,18 @@ def lambda_zero(corr: PairCorrespondences, *, iters: int = 50, seed: int = 0) ->
     return 1.0 / sigma if sigma > 0 else np.inf
 
 
-def default_lambda(corr: PairCorrespondences, *, floor: float = 4.0) -> float:
+def default_lambda(corr: PairCorrespondences, *, floor: float = 8.0) -> float:
     """Default weight of the data term in (7).
 
     The paper's value ``1 / sqrt(D)`` (D = mean vertex degree of the pair graph), kept at
-    least ``floor * lambda_zero(corr)``.  On small graphs (D below ~10) the paper's value
-    is within a small factor of :func:`lambda_zero`, where the nuclear norm wins and the
-    solution collapses toward zero (measured: N = 2 gives maps 50 % too small at
-    lam = 2.3 lambda_zero, exact ones at 3.4 lambda_zero).  A larger lam only moves (7)
-    toward per-pair robust L2,1 regression, which keeps its outlier rejection; on larger
-    graphs the paper's value is the larger one and is used unchanged.
+    least ``floor * lambda_zero(corr)``.  On small graphs the paper's value is within a
+    small factor of :func:`lambda_zero` (measured 2.3-3.5x for N = 2..20), where the
+    nuclear norm wins against the data and the solution shrinks or collapses.  Measured on
+    planted partial networks (20-40 % outliers, N = 5..20): exact recovery needs lam from
+    5-8 lambda_zero at N = 5-6 and stays exact up to 12 lambda_zero at N = 20 with 40 %
+    outliers (beyond that the outliers start to pull X).  Hence ``floor = 8``.  A larger
+    lam moves (7) toward per-pair robust L2,1 regression, which keeps rejecting outliers;
+    on large graphs the paper's value is the larger one and is used unchanged.
     """
     paper = 1.0 / np.sqrt(max(corr.degree(), 1.0))
     return float(max(paper, floor * lambda_zero(corr)))
