@@ -1,12 +1,45 @@
 """fmapflow: consistent functional map networks for large heterogeneous shape collections.
 
 Implements Huang, Wang, Guibas 2014, *Functional Map Networks for Analyzing and Exploring
-Large Shape Collections* (ACM TOG 33(4)).
+Large Shape Collections* (ACM TOG 33(4)).  Layers, each importing only from those above it:
+
+``fmapflow.geometry``  meshes, bases (paper 2.1), samples, D2
+``fmapflow.maps``      functional correspondences, pairwise initial maps, point maps
+``fmapflow.network``   recovery (7), latent bases (8)-(9), :class:`MapNetwork`
+``fmapflow.synth`` / ``fmapflow.evaluation``  generated collections, metrics, loaders
 """
 
 from .config import Config
 from .errors import FmapflowError, InputError, ShapeError, SolverError
+from .geometry import Basis, Collection, Shape, compute_basis, load_collection, load_shape
+from .network import (
+    MapNetwork,
+    PairCorrespondences,
+    extract_latent,
+    load_correspondences,
+    recover_maps,
+    solve_network,
+)
 
 __version__ = "0.1.0"
 
-__all__ = ["Config", "FmapflowError", "InputError", "ShapeError", "SolverError", "__version__"]
+__all__ = [
+    "Basis",
+    "Collection",
+    "Config",
+    "FmapflowError",
+    "InputError",
+    "MapNetwork",
+    "PairCorrespondences",
+    "Shape",
+    "ShapeError",
+    "SolverError",
+    "__version__",
+    "compute_basis",
+    "extract_latent",
+    "load_collection",
+    "load_correspondences",
+    "load_shape",
+    "recover_maps",
+    "solve_network",
+]

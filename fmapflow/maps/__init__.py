@@ -1,1 +1,32 @@
-"""fmapflow.maps."""
+"""Functional correspondences, pairwise initial maps, fmap <-> point map conversion."""
+
+from .correspondence import (
+    PointCorrespondences,
+    functional_correspondences,
+    least_squares_map,
+    normalize_correspondences,
+    read_point_correspondences,
+    stack_pair_correspondences,
+    write_point_correspondences,
+)
+from .functional import part_correspondences, point_correspondences
+from .pointmap import fmap_to_pointmap, pointmap_to_fmap
+from .rigid import align_pair, align_pairs, rigid_correspondences, rigid_shape
+
+__all__ = [
+    "PointCorrespondences",
+    "align_pair",
+    "align_pairs",
+    "fmap_to_pointmap",
+    "functional_correspondences",
+    "least_squares_map",
+    "normalize_correspondences",
+    "part_correspondences",
+    "point_correspondences",
+    "pointmap_to_fmap",
+    "read_point_correspondences",
+    "rigid_correspondences",
+    "rigid_shape",
+    "stack_pair_correspondences",
+    "write_point_correspondences",
+]
