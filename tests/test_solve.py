@@ -56,7 +56,9 @@ def test_planted_partial_network_recovered(outliers):
     )
 
 
-@pytest.mark.parametrize(("n", "pairs"), [(2, "complete"), (5, "complete"), (30, "knn")])
+@pytest.mark.parametrize(
+    ("n", "pairs"), [(2, "complete"), (5, "complete"), (30, "knn"), (60, "knn")]
+)
 def test_sizes_and_sparse_graphs(n, pairs):
     pn = planted_network(
         n, basis_size=6, latent_dim=8 if n > 2 else 6, presence=0.8 if n > 2 else 1.0,
