@@ -254,8 +254,10 @@ def default_lambda(corr: PairCorrespondences, *, floor: float = 8.0) -> float:
     planted partial networks (20-40 % outliers, N = 5..20): exact recovery needs lam from
     5-8 lambda_zero at N = 5-6 and stays exact up to 12 lambda_zero at N = 20 with 40 %
     outliers (beyond that the outliers start to pull X).  Hence ``floor = 8``.  A larger
-    lam moves (7) toward per-pair robust L2,1 regression, which keeps rejecting outliers;
-    on large graphs the paper's value is the larger one and is used unchanged.
+    lam moves (7) toward per-pair robust L2,1 regression, which keeps rejecting outliers.
+    The floor grows slower than the paper's value with the degree, but it is still the
+    active one at the paper's sizes (K = 30, m = 60, 20 % outliers: 1.9x the paper's value
+    at N = 30, 1.4x at N = 60, 1.15x at N = 100); ``lam`` overrides it everywhere.
     """
     paper = 1.0 / np.sqrt(max(corr.degree(), 1.0))
     return float(max(paper, floor * lambda_zero(corr)))
