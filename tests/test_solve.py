@@ -128,7 +128,7 @@ def good_arrays():
 @pytest.mark.parametrize(
     ("mutate", "message"),
     [
-        (lambda a: a.pop("D"), "missing key 'D'"),
+        (lambda a: a.pop("D"), "missing key(s) ['D']"),
         (lambda a: a.update(C=a["C"][:, :, :3]), "columns"),
         (lambda a: a.update(C=a["C"][0]), "shape (P, K, m)"),
         (lambda a: a.update(pairs=a["pairs"][:, :1]), "(P, 2)"),

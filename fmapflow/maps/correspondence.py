@@ -33,7 +33,6 @@ from __future__ import annotations
 import csv
 import io
 import re
-import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io import read_npz, require_keys
 from ..log import get_logger
 from ..network.data import PairCorrespondences
 
@@ -457,22 +457,8 @@ def _parse_vertex(s: str, path: Path, line: int, name: str) -> int:
 
 
 def _read_npz(path: Path, n_vertices) -> PointCorrespondences:
-    # np.load falls back to unpickling for non-zip bytes, which would give a misleading
-    # "pickled data" message for a plain corrupt file.
-    if not zipfile.is_zipfile(path):
-        raise InputError(f"{path}: not a readable .npz file (not a zip archive)")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except ValueError as exc:
-        raise InputError(
-            f"{path}: cannot read as a plain .npz (object arrays are refused): {exc}"
-        ) from None
-    except Exception as exc:
-        raise InputError(f"{path}: not a readable .npz file ({exc})") from None
-    missing = [k for k in POINT_CORR_COLUMNS if k not in data]
-    if missing:
-        raise InputError(f"{path}: missing key(s) {missing} (found {sorted(data)})")
+    data = read_npz(path)
+    require_keys(data, POINT_CORR_COLUMNS, path)
     cols = {k: data[k] for k in POINT_CORR_COLUMNS}
     for k, a in cols.items():
         if a.ndim != 1:

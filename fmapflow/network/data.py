@@ -9,13 +9,13 @@ at zero by the solvers.
 
 from __future__ import annotations
 
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from ..io import read_npz, require_keys
 
 __all__ = ["PairCorrespondences", "load_correspondences", "default_lambda", "lambda_zero"]
 
@@ -172,23 +172,8 @@ def load_correspondences(path: str | Path) -> PairCorrespondences:
     int (N,).  Pickled objects are never loaded.
     """
     path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if not zipfile.is_zipfile(path):
-        # numpy would otherwise try to unpickle a non-zip file.
-        raise InputError(f"{path}: not a .npz (zip) file")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except ValueError as exc:
-        raise InputError(
-            f"{path}: cannot read as a plain .npz (object arrays are refused): {exc}"
-        ) from None
-    except Exception as exc:
-        raise InputError(f"{path}: not a readable .npz file ({exc})") from None
-    for key in ("pairs", "C", "D"):
-        if key not in data:
-            raise InputError(f"{path}: missing key '{key}' (found {sorted(data)})")
+    data = read_npz(path)
+    require_keys(data, ("pairs", "C", "D"), path)
     for key in ("C", "D"):
         if data[key].ndim != 3:
             raise InputError(f"{path}: '{key}' must have shape (P, K, m), got {data[key].shape}")

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io import read_npz, require_keys
 
 __all__ = ["MapNetwork"]
 
@@ -239,20 +240,8 @@ class MapNetwork:
             inconsistent shapes, NaN/inf, nonzero padding, bad ids or bad metadata.
         """
         path = Path(path)
-        if not path.exists():
-            raise InputError(f"{path}: no such file")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except ValueError as exc:
-            raise InputError(
-                f"{path}: cannot read as a plain .npz (object arrays are refused): {exc}"
-            ) from None
-        except Exception as exc:
-            raise InputError(f"{path}: not a readable .npz file ({exc})") from None
-        missing = [k for k in _REQUIRED if k not in data]
-        if missing:
-            raise InputError(f"{path}: missing key(s) {missing} (found {sorted(data)})")
+        data = read_npz(path)
+        require_keys(data, _REQUIRED, path)
         Y, Yp = data["Y"], data["Y_pinv"]
         if Y.ndim != 3:
             raise InputError(f"{path}: 'Y' must have shape (N, L, K), got {Y.shape}")
