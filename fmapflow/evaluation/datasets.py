@@ -150,14 +150,19 @@ def off_counts(path: str | os.PathLike) -> tuple[int, int]:
     raise InputError(f"{path}: OFF header has no vertex/face counts")
 
 
-def _int_lines(path: Path, what: str) -> np.ndarray:
-    """Parse a file of one integer per line (blank lines ignored) with line-exact errors."""
+def _read_text(path: Path) -> str:
+    """A text file's contents, with missing/unreadable files reported as InputError."""
     try:
-        text = path.read_text(encoding="utf-8", errors="strict")
+        return path.read_text(encoding="utf-8", errors="strict")
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: cannot read ({exc})") from None
+
+
+def _int_lines(path: Path, what: str) -> np.ndarray:
+    """Parse a file of one integer per line (blank lines ignored) with line-exact errors."""
+    text = _read_text(path)
     lines = text.splitlines()
     tokens = text.split()
     n_nonblank = sum(1 for ln in lines if ln.strip())
@@ -211,12 +216,7 @@ def read_vts(path: str | os.PathLike, *, n_vertices: int | None = None):
     xyz : ndarray of float, shape (P, 3)
     """
     path = Path(path)
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read ({exc})") from None
+    lines = _read_text(path).splitlines()
     ids, xyz = [], []
     for k, ln in enumerate(lines, start=1):
         f = ln.split()
@@ -257,12 +257,7 @@ def read_sym(path: str | os.PathLike, *, n_points: int | None = None) -> np.ndar
         The mirror pairs (self-symmetric points are not listed).
     """
     path = Path(path)
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read ({exc})") from None
+    lines = _read_text(path).splitlines()
     pairs, seen = [], []
     for k, ln in enumerate(lines, start=1):
         f = ln.split()
@@ -416,10 +411,7 @@ class Shrec07Class:
 
 
 def _read_point_names(path: Path) -> tuple[str, ...]:
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
+    lines = _read_text(path).splitlines()
     names = []
     for k, ln in enumerate(lines, start=1):
         if not ln.strip():
