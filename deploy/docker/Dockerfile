@@ -1,0 +1,24 @@
+# fmapflow image: the CLI, `dask scheduler` and `dask worker` (same image for all roles).
+#   docker build -f deploy/docker/Dockerfile -t fmapflow:latest .      (from the repo root)
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    OMP_NUM_THREADS=1 \
+    OPENBLAS_NUM_THREADS=1 \
+    MKL_NUM_THREADS=1
+
+WORKDIR /tmp/build
+COPY pyproject.toml README.md ./
+COPY fmapflow ./fmapflow
+RUN pip install . && rm -rf /tmp/build
+
+RUN useradd --create-home --uid 10001 --user-group fmapflow \
+    && mkdir -p /data && chown fmapflow:fmapflow /data
+USER 10001:10001
+WORKDIR /data
+
+EXPOSE 8786 8787
+CMD ["fmapflow", "--help"]
