@@ -24,6 +24,10 @@ fmapflow: consistent functional map networks for large heterogeneous shape colle
 Typical use:
   fmapflow demo --out out/demo            generate a small chair collection and solve it
   fmapflow generate --family chairs --count 100 --seed 0 --out data/chairs
+  fmapflow run --input data/chairs/shapes --store out/chairs.zarr   (your own meshes;
+                                          rerun the same command to resume)
+  fmapflow status --store out/chairs.zarr
+  fmapflow transfer --store out/chairs.zarr --source 3 --target 17 --vertices 0,10,200
   fmapflow solve --input CORR.npz --output NET.npz   (your own correspondences)
 """
 
@@ -66,6 +70,85 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         basis_size=args.basis_size, samples=args.samples,
     )
     print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _config_from(args: argparse.Namespace):
+    from .config import Config
+
+    return Config(
+        basis_size=args.basis_size, samples=args.samples, group_size=args.group_size,
+        interlatent_pairs=args.interlatent_pairs, levels=args.levels, matcher=args.matcher,
+        latent_graph=args.latent_graph, latent_knn=args.latent_knn, seed=args.seed,
+    )
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .workflow.run import run_collection
+
+    summary = run_collection(
+        args.input, args.store, config=_config_from(args), workers=args.workers,
+        scheduler=args.scheduler, scheduler_file=args.scheduler_file,
+        overwrite=args.overwrite,
+    )
+    if args.summary:
+        Path(args.summary).write_text(json.dumps(summary, indent=2))
+    for f in summary["set_aside"]:
+        log.warning("set aside %s (%s): %s", f["id"], f.get("path", "?"), f["reason"])
+    log.info("network of %d shapes (latent dimension %s, %d levels) in %s",
+             summary["n_shapes"], summary["latent_dim"], summary["levels"], args.store)
+    return 0
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    from .workflow.access import run_status
+
+    st = run_status(args.store, verify=args.verify)
+    if args.json:
+        print(json.dumps(st, indent=2))
+        return 0 if st["finished"] else 3
+    print(f"store    {st['store']} (created {st['created']})")
+    print(f"inputs   {st['inputs']} shape files, {st.get('shapes', '?')} usable")
+    if "levels" in st:
+        print(f"levels   {st['levels']} (groups per level: {st['groups']})")
+    for name, v in st["stages"].items():
+        if isinstance(v, dict):
+            mark = "done" if v["done"] == v["total"] else "open"
+            print(f"  {name:<10} {v['done']:>6}/{v['total']:<6} {mark}")
+        else:
+            print(f"  {name:<10} {v}")
+    for f in st.get("set_aside", []):
+        print(f"set aside {f['id']} ({f.get('path', '?')}): {f['reason']}")
+    for e in st.get("errors", []):
+        print(f"failed   {e['task']}: {e['error']}")
+    print("finished" if st["finished"] else "not finished: rerun the same `fmapflow run` "
+          "command to resume")
+    return 0 if st["finished"] else 3
+
+
+def _cmd_transfer(args: argparse.Namespace) -> int:
+    from .errors import InputError
+    from .workflow.access import transfer_vertices
+
+    if (args.vertices is None) == (args.vertices_file is None):
+        raise InputError("give exactly one of --vertices and --vertices-file")
+    if args.vertices is not None:
+        text, where = args.vertices.replace(",", " "), "--vertices"
+    else:
+        try:
+            text, where = Path(args.vertices_file).read_text(), args.vertices_file
+        except OSError as exc:
+            raise InputError(f"{args.vertices_file}: cannot read: {exc}") from exc
+    ids = []
+    for k, tok in enumerate(text.split()):
+        try:
+            ids.append(int(tok))
+        except ValueError:
+            raise InputError(f"{where}: item {k + 1} ({tok!r}) is not a vertex id") from None
+    if not ids:
+        raise InputError(f"{where}: no vertex ids")
+    out = transfer_vertices(args.store, args.source, args.target, ids)
+    sys.stdout.write("".join(f"{int(v)}\n" for v in out))
     return 0
 
 
@@ -129,6 +212,80 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--basis-size", type=int, default=30, help="K (default 30)")
     d.add_argument("--samples", type=int, default=60, help="samples per shape (default 60)")
     d.set_defaults(func=_cmd_demo)
+
+    r = sub.add_parser(
+        "run", help="consistent maps for a folder of meshes (multi-level, on Dask, resumable)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="""\
+Compute the consistent functional map network of a shape collection into a Zarr store:
+scan (load, validate, D2) -> D2 grouping -> per-group solves (bases, samples, automatic
+pairwise correspondences, low-rank recovery (7), latent bases (8)) -> inter-latent maps (12)
+-> upper-level solves -> composition (10). One level (a single group) for up to ~45 shapes,
+more for larger collections (--levels).
+
+Runs on an embedded LocalCluster (--workers, listening on 127.0.0.1 only) or an existing
+Dask cluster (--scheduler / --scheduler-file, started with `dask scheduler` and
+`dask worker`). The dashboard link is logged. Rerunning the same command resumes: finished
+work is verified and skipped, half-written work redone. Shapes that cannot be used are
+reported and set aside.
+
+Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.off -> <id>).
+""",
+    )
+    r.add_argument("--input", required=True,
+                   help="folder of meshes (OFF/OBJ/PLY/STL/GLB, searched recursively) or a "
+                   "manifest (JSON {id: path} or 'id,path' lines)")
+    r.add_argument("--store", required=True, help="Zarr store to create or resume (a folder)")
+    r.add_argument("--levels", type=int, default=None,
+                   help="hierarchy depth (default: from the collection size; 1 = single-level)")
+    r.add_argument("--group-size", type=int, default=30, help="shapes per group (default 30)")
+    r.add_argument("--basis-size", type=int, default=30, help="K, basis functions (default 30)")
+    r.add_argument("--samples", type=int, default=60, help="samples per shape (default 60)")
+    r.add_argument("--interlatent-pairs", type=int, default=60,
+                   help="shape pairs per latent-space pair in (12) (default 60)")
+    r.add_argument("--matcher", default="auto", choices=["auto", "rigid", "spectral"],
+                   help="initial correspondences: rigid alignment (man-made, soups), spectral "
+                   "(organic, near-isometric), auto (default: from the meshes)")
+    r.add_argument("--latent-graph", default="knn", choices=["knn", "complete"],
+                   help="which latent-space pairs get an initial map at upper levels "
+                   "(default knn)")
+    r.add_argument("--latent-knn", type=int, default=10, help="k of that graph (default 10)")
+    r.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    where = r.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None,
+                       help="workers of the embedded LocalCluster (default: one per core)")
+    where.add_argument("--scheduler", default=None,
+                       help="address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    where.add_argument("--scheduler-file", default=None,
+                       help="scheduler file of a running Dask cluster")
+    r.add_argument("--overwrite", action="store_true",
+                   help="delete an existing store and start again")
+    r.add_argument("--summary", default=None, help="also write the run summary as JSON here")
+    r.set_defaults(func=_cmd_run)
+
+    t = sub.add_parser(
+        "status", help="what a run has done, what is left, what failed and why",
+        description="Report the stages of a run store: tasks done/total per stage, shapes set "
+        "aside with the reason, failed tasks. Exit code 0 when finished, 3 when not.",
+    )
+    t.add_argument("--store", required=True, help="the run's Zarr store")
+    t.add_argument("--json", action="store_true", help="print JSON")
+    t.add_argument("--verify", action="store_true",
+                   help="also verify the checksum of every finished block (reads the store)")
+    t.set_defaults(func=_cmd_status)
+
+    x = sub.add_parser(
+        "transfer", help="map vertices of one shape to another through the network",
+        description="Print, one per line, the target vertex id (0-based, as in the target "
+        "file) of every given source vertex, through the network's functional map "
+        "X = Y_target^+ Y_source (works across groups and levels).",
+    )
+    x.add_argument("--store", required=True, help="a finished run's Zarr store")
+    x.add_argument("--source", required=True, help="source shape id")
+    x.add_argument("--target", required=True, help="target shape id")
+    x.add_argument("--vertices", default=None, help="comma-separated source vertex ids")
+    x.add_argument("--vertices-file", default=None, help="file with one source vertex id per line")
+    x.set_defaults(func=_cmd_transfer)
     return p
 
 

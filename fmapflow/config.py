@@ -32,6 +32,18 @@ class Config:
         Weight of the soft row-orthogonality term of (8) (100).
     sigma_cut : float
         Singular values of X* below ``sigma_cut * sigma_max`` are dropped in (9) (0.1).
+    levels : int or None
+        Depth of the hierarchy (1 = single-level); None chooses it from the collection size
+        (:func:`fmapflow.network.grouping.levels_for`).  Stored resolved.
+    matcher : {"auto", "rigid", "spectral"}
+        Pairwise initial correspondences (:mod:`fmapflow.maps.initial`); "auto" picks from
+        the shapes.  Stored resolved.
+    grouping_knn : int
+        k of the D2 kNN graph used for region growing (paper 3.2).
+    latent_graph : {"knn", "complete"}
+        Which pairs of latent spaces get an inter-latent initial map (12) at upper levels.
+    latent_knn : int
+        k of the latent-space kNN graph when ``latent_graph="knn"``.
     seed : int
         Seed of every random choice of the run.
     """
@@ -43,6 +55,11 @@ class Config:
     interlatent_pairs: int = 60
     mu: float = 100.0
     sigma_cut: float = 0.1
+    levels: int | None = None
+    matcher: str = "auto"
+    grouping_knn: int = 10
+    latent_graph: str = "knn"
+    latent_knn: int = 10
     seed: int = 0
 
     def to_json(self) -> str:

@@ -24,3 +24,7 @@ def configure(verbosity: int = 0) -> None:
         datefmt="%H:%M:%S",
     )
     logging.getLogger("fmapflow").setLevel(level)
+    # Dask's own INFO chatter (workers joining, comms closing) buries progress lines;
+    # -vv shows it.
+    for name in ("distributed", "bokeh", "tornado"):
+        logging.getLogger(name).setLevel(logging.DEBUG if verbosity > 1 else logging.WARNING)

@@ -10,6 +10,14 @@ from .correspondence import (
     write_point_correspondences,
 )
 from .functional import part_correspondences, point_correspondences
+from .initial import (
+    MATCHERS,
+    MatchData,
+    choose_matcher,
+    functional_pair_correspondences,
+    match_samples,
+    prepare_matching,
+)
 from .pointmap import fmap_to_pointmap, pointmap_to_fmap
 from .rigid import align_pair, align_pairs, rigid_correspondences, rigid_shape
 
@@ -29,4 +37,10 @@ __all__ = [
     "rigid_shape",
     "stack_pair_correspondences",
     "write_point_correspondences",
+    "MATCHERS",
+    "MatchData",
+    "choose_matcher",
+    "functional_pair_correspondences",
+    "match_samples",
+    "prepare_matching",
 ]

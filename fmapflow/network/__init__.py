@@ -5,6 +5,20 @@ documented CORR.npz reader).
 """
 
 from .data import PairCorrespondences, default_lambda, lambda_zero, load_correspondences
+from .grouping import (
+    group_descriptors,
+    group_size_bounds,
+    knn_graph,
+    latent_graph,
+    levels_for,
+    region_growing,
+)
+from .interlatent import (
+    InterlatentResult,
+    interlatent_map,
+    interlatent_objective,
+    interlatent_problem,
+)
 from .latent import LatentResult, extract_latent, latent_maps
 from .mapnet import MapNetwork
 from .recovery import TRACE_WEIGHT, RecoveryResult, objective, recover_maps
@@ -12,16 +26,26 @@ from .solve import solve_network
 
 __all__ = [
     "TRACE_WEIGHT",
+    "InterlatentResult",
     "LatentResult",
     "MapNetwork",
     "PairCorrespondences",
     "RecoveryResult",
     "default_lambda",
     "extract_latent",
+    "interlatent_map",
+    "interlatent_objective",
+    "interlatent_problem",
     "lambda_zero",
     "latent_maps",
     "load_correspondences",
     "objective",
     "recover_maps",
     "solve_network",
+    "group_descriptors",
+    "group_size_bounds",
+    "knn_graph",
+    "latent_graph",
+    "levels_for",
+    "region_growing",
 ]

@@ -1,0 +1,134 @@
+"""Scoring a finished run against a generated collection's ground truth.
+
+Used by the demo, the tests and the benchmarks: random shape pairs (within a level-1 group
+and across groups), random vertices, the image through the network's map against the
+generator's true correspondence, Euclidean error over sqrt(target area).  The baseline
+from the same run is the pairwise least-squares map (1) of the pair's own automatic
+correspondences (the initial map).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..geometry import load_shape
+from ..maps.correspondence import least_squares_map
+from ..maps.pointmap import fmap_to_pointmap
+from .access import _locate, _vertex_ids, open_network
+from .store import RunStore, level_path
+from .tasks import _pair_cd, stored_basis
+
+__all__ = ["score_generated"]
+
+
+def score_generated(
+    store: str | Path,
+    truth_dir: str | Path,
+    *,
+    n_pairs: int = 100,
+    n_vertices: int = 200,
+    seed: int = 0,
+    baseline: bool = True,
+) -> dict[str, Any]:
+    """Accuracy of a run's maps against ``truth_dir/<id>.npz`` (``fmapflow generate``).
+
+    Parameters
+    ----------
+    store : path
+        A finished run.
+    truth_dir : path
+        The ``truth`` folder of the generated collection.
+    n_pairs : int
+        Random ordered pairs per category ("same group", "across groups").
+    n_vertices : int
+        Random source vertices per pair (those without a true image are skipped).
+    baseline : bool
+        Also score the pairwise map (1) of each pair's automatic correspondences.
+
+    Returns
+    -------
+    dict
+        Per category and method: ``within_0.05``, ``within_0.10``, ``median``, ``pairs``.
+    """
+    from ..maps.initial import match_samples, prepare_matching
+    from ..synth.chairs import true_correspondence
+    from ..synth.collection import load_truth
+
+    st = RunStore(store)
+    net = open_network(st, verify=False)
+    cfg = st.meta["resolved"]
+    rng = np.random.default_rng(seed)
+    groups = st.meta["hierarchy"]["levels"][0]
+    ids = net.shape_ids
+    g_of = {}
+    for g, mem in enumerate(groups):
+        for s in mem:
+            g_of[st.meta["shapes"]["ids"][s]] = g
+    cats: dict[str, list[tuple[str, str]]] = {"same group": [], "across groups": []}
+    tries = 0
+    while min(len(v) for v in cats.values()) < n_pairs and tries < 100 * n_pairs:
+        tries += 1
+        a, b = rng.choice(len(ids), 2, replace=False)
+        ca = "same group" if g_of[ids[a]] == g_of[ids[b]] else "across groups"
+        if len(cats[ca]) < n_pairs:
+            cats[ca].append((ids[a], ids[b]))
+    truth_dir = Path(truth_dir)
+    paths = dict(zip(st.meta["shapes"]["ids"], st.meta["shapes"]["paths"], strict=True))
+    cache: dict[str, Any] = {}
+
+    def shape_info(sid: str):
+        if sid not in cache:
+            _, g, p = _locate(st, sid)
+            mesh = load_shape(paths[sid], shape_id=sid)
+            samples = np.asarray(st.read_rows(level_path(1, g), "samples", p))
+            cache[sid] = {
+                "basis": stored_basis(st, g, p), "vids": _vertex_ids(st, g, p), "mesh": mesh,
+                "truth": load_truth(truth_dir / f"{sid}.npz"), "samples": samples,
+            }
+        return cache[sid]
+
+    out: dict[str, Any] = {}
+    for cat, pairs in cats.items():
+        errs: dict[str, list[np.ndarray]] = {"network": []}
+        if baseline:
+            errs["pairwise (1)"] = []
+        for si, ti in pairs:
+            S, T = shape_info(si), shape_info(ti)
+            true = true_correspondence(S["truth"], T["truth"])
+            rows = rng.choice(len(S["vids"]), min(n_vertices, len(S["vids"])), replace=False)
+            tv = true[S["vids"][rows]]
+            keep = tv >= 0
+            rows, tv = rows[keep], tv[keep]
+            if rows.size == 0:
+                continue
+            tgt = T["mesh"]
+            maps = {"network": net.map(si, ti)}
+            if baseline:
+                md = [prepare_matching(x["mesh"], x["samples"], matcher=cfg["matcher"],
+                                       seed=cfg["seed"]) for x in (S, T)]
+                img = match_samples(md, np.array([[0, 1]]))[0]
+                C, D = _pair_cd(S["basis"], T["basis"], S["samples"], np.asarray(img))
+                maps["pairwise (1)"] = least_squares_map(C, D)
+            for name, X in maps.items():
+                pred = fmap_to_pointmap(X, S["basis"].evecs[rows], T["basis"].evecs,
+                                        method="nn")
+                pv = T["vids"][pred]
+                e = np.linalg.norm(tgt.vertices[tgt.map_vertex_ids(pv)]
+                                   - tgt.vertices[tgt.map_vertex_ids(tv)], axis=1)
+                errs[name].append(e / np.sqrt(tgt.area))
+        out[cat] = {}
+        for name, e in errs.items():
+            if not e:
+                continue
+            e = np.concatenate(e)
+            out[cat][name] = {
+                "within_0.05": float(np.mean(e <= 0.05)),
+                "within_0.10": float(np.mean(e <= 0.10)),
+                "median": float(np.median(e)),
+                "pairs": len(pairs),
+                "points": int(e.size),
+            }
+    return out

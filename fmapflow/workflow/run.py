@@ -1,0 +1,372 @@
+"""The driver: a run as Dask futures submitted in dependency order, resumable from its store.
+
+``run_collection`` discovers the input shapes, creates (or reopens and checks) the store,
+and submits
+
+    scan batches -> grouping -> level-1 group solves -> inter-latent maps (12) ->
+    upper-level solves -> composition (10)
+
+from the client (no tasks launching tasks).  Dependencies are expressed by passing the
+upstream futures as arguments, so the scheduler starts every task as soon as its inputs
+are done; large arrays go through the store, only small summaries through the graph.
+Every task checks its own store node first and returns at once when it is finished and
+verified, so rerunning the same command resumes a crashed or killed run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+import uuid
+from collections.abc import Iterator
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import Config
+from ..errors import FmapflowError, InputError
+from ..geometry.mesh import find_shape_files
+from ..log import get_logger
+from ..network.hierarchy import Hierarchy, plan_hierarchy
+from . import tasks
+from .store import RunStore, level_path, network_path
+
+__all__ = ["connect", "run_collection", "COMPOSE_BATCH", "SCAN_BATCH"]
+
+log = get_logger("fmapflow.workflow.run")
+
+SCAN_BATCH = 32  # shapes per scan task (~0.1 s each: tasks of a few seconds)
+COMPOSE_BATCH = 512  # shapes per composition task
+RETRIES = 2  # transient failures (a worker lost mid-task is rescheduled anyway)
+
+
+@contextlib.contextmanager
+def connect(
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    scheduler_file: str | None = None,
+    memory_limit: str | None = None,
+    dashboard: str | None = "127.0.0.1:8787",
+) -> Iterator[Any]:
+    """A Dask client: to an existing scheduler, or to an embedded ``LocalCluster``.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Workers of the embedded cluster (one thread each, separate processes); default:
+        the number of cores.
+    scheduler : str, optional
+        Address of a running scheduler (``tcp://host:8786``).
+    scheduler_file : str, optional
+        Scheduler file written by ``dask scheduler --scheduler-file``.
+    memory_limit : str, optional
+        Per-worker memory limit of the embedded cluster (default: total / workers).
+    dashboard : str, optional
+        Dashboard address of the embedded cluster (default 127.0.0.1:8787; another free
+        port is used if that one is taken; None disables it).
+    """
+    from distributed import Client, LocalCluster
+
+    if scheduler and scheduler_file:
+        raise InputError("give --scheduler or --scheduler-file, not both")
+    if scheduler or scheduler_file:
+        if scheduler_file and not Path(scheduler_file).is_file():
+            raise InputError(f"{scheduler_file}: scheduler file not found")
+        client = Client(address=scheduler, scheduler_file=scheduler_file, timeout="30s")
+        # on SLURM / Kubernetes the driver may start before the workers
+        try:
+            client.wait_for_workers(1, timeout=300)
+        except TimeoutError as exc:
+            client.close()
+            raise FmapflowError(
+                f"no Dask worker joined {client.scheduler.address} within 300 s") from exc
+        try:
+            n = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+        except TypeError:  # older distributed
+            n = len(client.scheduler_info().get("workers", {}))
+        log.info("connected to %s (%d workers); dashboard %s", client.scheduler.address, n,
+                 client.dashboard_link)
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    n = workers or os.cpu_count() or 1
+    kwargs: dict[str, Any] = {
+        "n_workers": n, "threads_per_worker": 1, "processes": True,
+        # never listen beyond this machine unless the user starts a cluster themselves
+        "host": "127.0.0.1", "dashboard_address": dashboard,
+    }
+    if memory_limit:
+        kwargs["memory_limit"] = memory_limit
+    with LocalCluster(**kwargs) as cluster, Client(cluster) as client:
+        log.info("LocalCluster with %d workers x 1 thread at %s; dashboard %s", n,
+                 cluster.scheduler_address, client.dashboard_link)
+        yield client
+
+
+class _Progress:
+    """Progress lines in the log: per stage done/total, throttled."""
+
+    def __init__(self, totals: dict[str, int], every: float = 5.0):
+        self.totals = totals
+        self.done = dict.fromkeys(totals, 0)
+        self.skipped = dict.fromkeys(totals, 0)
+        self.every = every
+        self.t0 = self.last = time.perf_counter()
+        self.last_done: dict[str, float] = {}
+
+    def update(self, stage: str, skipped: bool) -> None:
+        self.last_done[stage] = time.perf_counter() - self.t0
+        self.done[stage] += 1
+        self.skipped[stage] += bool(skipped)
+        now = time.perf_counter()
+        finished = self.done[stage] == self.totals[stage]
+        if finished or now - self.last >= self.every:
+            self.last = now
+            parts = [f"{s} {self.done[s]}/{self.totals[s]}" for s in self.totals]
+            log.info("[%6.0f s] %s", now - self.t0, ", ".join(parts))
+            if finished:
+                log.info("stage %s finished (%d computed, %d already done)", stage,
+                         self.done[stage] - self.skipped[stage], self.skipped[stage])
+
+
+def _resolve(cfg: Config, n: int, manifold: list[bool]) -> Config:
+    from ..network.grouping import levels_for
+
+    levels = cfg.levels or levels_for(n, group_size=cfg.group_size)
+    matcher = cfg.matcher
+    if matcher == "auto":
+        # organic near-isometric collections: intrinsic spectral matching; anything with
+        # soups, several components or non-manifold edges (man-made): rigid alignment
+        matcher = "spectral" if manifold and all(manifold) else "rigid"
+        log.info("matcher: %s (%d of %d shapes are single-component manifold meshes)",
+                 matcher, sum(manifold), len(manifold))
+    return replace(cfg, levels=levels, matcher=matcher)
+
+
+def _scan(client, store: RunStore, ids: list[str], paths: list[str], cfg: Config) -> None:
+    """Stage 0 (skipped when the store has it): load, validate, D2."""
+    if "shapes" in store.meta:
+        log.info("scan: already done (%d shapes, %d set aside)", len(store.meta["shapes"]["ids"]),
+                 len(store.meta["shapes"]["failures"]))
+        return
+    items = list(zip(ids, paths, strict=True))
+    batches = [items[k: k + SCAN_BATCH] for k in range(0, len(items), SCAN_BATCH)]
+    cfgd = asdict(cfg)
+    futs = [client.submit(tasks.scan_batch, b, cfgd, retries=RETRIES, pure=False,
+                          key=f"scan-{k}-{uuid.uuid4().hex[:8]}") for k, b in enumerate(batches)]
+    prog = _Progress({"scan": len(futs)})
+    results: dict[str, dict] = {}
+    from distributed import as_completed
+
+    for fut in as_completed(futs):
+        for r in fut.result():
+            results[r["id"]] = r
+        prog.update("scan", False)
+    ok = [r for sid in ids if (r := results[sid])["ok"]]
+    failures = [{"id": sid, "path": p, "reason": results[sid]["error"]}
+                for sid, p in zip(ids, paths, strict=True) if not results[sid]["ok"]]
+    for f in failures:
+        log.warning("set aside %s (%s): %s", f["id"], f["path"], f["reason"])
+    if not ok:
+        raise InputError("no usable shape in the input: " + "; ".join(
+            f"{f['path']}: {f['reason']}" for f in failures[:5]))
+    by_id = dict(zip(ids, paths, strict=True))
+    store.write_driver_array("shapes/d2", np.array([r["d2"] for r in ok]))
+    store.write_driver_array("shapes/n_vertices", np.array([r["n_vertices"] for r in ok]))
+    store.write_driver_array("shapes/manifold", np.array([r["manifold"] for r in ok], np.int8))
+    store.set_meta(shapes={"ids": [r["id"] for r in ok],
+                           "paths": [by_id[r["id"]] for r in ok], "failures": failures})
+
+
+def _plan(client, store: RunStore, cfg: Config) -> tuple[Config, Hierarchy]:
+    if "hierarchy" in store.meta and "resolved" in store.meta:
+        return Config(**store.meta["resolved"]), Hierarchy.from_json(store.meta["hierarchy"])
+    d2 = store.root["shapes/d2"][...]
+    manifold = [bool(x) for x in store.root["shapes/manifold"][...]]
+    rcfg = _resolve(cfg, d2.shape[0], manifold)
+    fut = client.submit(
+        plan_hierarchy, d2, levels=rcfg.levels, group_size=rcfg.group_size,
+        knn=rcfg.grouping_knn, latent=rcfg.latent_graph, latent_knn=rcfg.latent_knn,
+        seed=rcfg.seed, pure=False, key=f"grouping-{uuid.uuid4().hex[:8]}",
+    )
+    h = fut.result()
+    nodes = [level_path(lvl + 1, g) for lvl, gs in enumerate(h.levels) for g in range(len(gs))]
+    nodes += [f"{level_path(lvl + 1, g)}/init" for lvl in range(1, h.depth)
+              for g in range(len(h.levels[lvl]))]
+    n = d2.shape[0]
+    nodes += [network_path(b) for b in range((n + COMPOSE_BATCH - 1) // COMPOSE_BATCH)]
+    store.ensure_groups(nodes)
+    sizes = [len(g) for g in h.levels[0]]
+    log.info("hierarchy: %d levels; level 1: %d groups of %d-%d shapes%s", h.depth,
+             len(h.levels[0]), min(sizes), max(sizes),
+             "".join(f"; level {lvl + 1}: {len(h.levels[lvl])} groups"
+                     for lvl in range(1, h.depth)))
+    store.set_meta(resolved=asdict(rcfg), hierarchy=h.to_json())
+    return rcfg, h
+
+
+def run_collection(
+    input: str | Path,
+    store: str | Path,
+    *,
+    config: Config | None = None,
+    client: Any = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    scheduler_file: str | None = None,
+    overwrite: bool = False,
+) -> dict[str, Any]:
+    """Compute the consistent map network of a collection into a store (resumable).
+
+    Parameters
+    ----------
+    input : str or Path
+        Folder of meshes, or a manifest (see :func:`fmapflow.geometry.find_shape_files`).
+    store : str or Path
+        The run's Zarr store (created, or resumed when it exists with the same
+        configuration and inputs).
+    config : Config, optional
+        Paper defaults if omitted; ``levels=None`` chooses the depth from the size.
+    client : distributed.Client, optional
+        Use this client; otherwise :func:`connect` with ``workers`` / ``scheduler`` /
+        ``scheduler_file``.
+    overwrite : bool
+        Delete an existing store and start again.
+
+    Returns
+    -------
+    dict
+        Summary: counts of computed and skipped tasks per stage, failures, timings.
+    """
+    cfg = config or Config()
+    if cfg.matcher not in ("auto", "rigid", "spectral"):
+        raise InputError(f"unknown matcher {cfg.matcher!r}: use auto, rigid or spectral")
+    if cfg.latent_graph not in ("knn", "complete"):
+        raise InputError(f"unknown latent graph {cfg.latent_graph!r}: use knn or complete")
+    found = find_shape_files(input)
+    if not found:
+        raise InputError(f"{input}: no shape files found")
+    ids, paths = list(found), [str(Path(p).resolve()) for p in found.values()]
+    st = RunStore.create(store, config=cfg, inputs={"ids": ids, "paths": paths},
+                         overwrite=overwrite)
+    if client is None:
+        with connect(workers=workers, scheduler=scheduler, scheduler_file=scheduler_file) as c:
+            return _run(c, st, ids, paths, cfg)
+    return _run(client, st, ids, paths, cfg)
+
+
+def _run(client, st: RunStore, ids, paths, cfg: Config) -> dict[str, Any]:
+    from distributed import as_completed
+
+    t0 = time.perf_counter()
+    store_path = str(st.path)
+    _scan(client, st, ids, paths, cfg)
+    rcfg, h = _plan(client, st, cfg)
+    cfgd = asdict(rcfg)
+    token = uuid.uuid4().hex[:8]
+    stage_of: dict[str, str] = {}
+    futs: list = []
+
+    def submit(stage, fn, *args, key):
+        f = client.submit(fn, *args, retries=RETRIES, pure=False, key=f"{key}-{token}")
+        stage_of[f.key] = stage
+        futs.append(f)
+        return f
+
+    below = [submit("level 1", tasks.solve_shape_group, store_path, g, members, cfgd,
+                    key=f"solve-1-{g}") for g, members in enumerate(h.levels[0])]
+    for lvl in range(1, h.depth):
+        current = []
+        for G, members in enumerate(h.levels[lvl]):
+            nbrs: dict[int, list[int]] = {}
+            for a, b in h.edges[lvl][G]:
+                nbrs.setdefault(a, []).append(b)
+            inits = [
+                submit(f"init {lvl + 1}", tasks.interlatent_task, store_path, lvl + 1, G, a,
+                       sorted(nb), cfgd, below[members[a]], *[below[members[b]] for b in nb],
+                       key=f"init-{lvl + 1}-{G}-{a}")
+                for a, nb in sorted(nbrs.items())
+            ]
+            current.append(submit(f"level {lvl + 1}", tasks.solve_latent_group, store_path,
+                                  lvl + 1, G, cfgd, *inits, *[below[m] for m in members],
+                                  key=f"solve-{lvl + 1}-{G}"))
+        below = current
+    top = below[0]
+    n = len(st.meta["shapes"]["ids"])
+    for b in range((n + COMPOSE_BATCH - 1) // COMPOSE_BATCH):
+        shapes = list(range(b * COMPOSE_BATCH, min(n, (b + 1) * COMPOSE_BATCH)))
+        submit("compose", tasks.compose_batch, store_path, b, shapes, top, key=f"compose-{b}")
+    stages = list(dict.fromkeys(stage_of.values()))
+    prog = _Progress({s: sum(1 for v in stage_of.values() if v == s) for s in stages})
+    results: list[dict] = []
+    errors: list[dict] = []
+    for fut in as_completed(futs):
+        stage = stage_of[fut.key]
+        if fut.status == "error":
+            exc = fut.exception()
+            errors.append({"task": fut.key.rsplit("-", 1)[0], "stage": stage,
+                           "error": f"{type(exc).__name__}: {exc}"})
+            log.error("task %s failed: %s", fut.key, exc)
+            prog.update(stage, False)
+            continue
+        r = fut.result()
+        results.append(r)
+        prog.update(stage, r.get("status") == "skipped")
+    summary = _summarize(st, results, errors, stages, stage_of, time.perf_counter() - t0)
+    # when each stage's last task finished (s after submission), and the task time spent
+    summary["stage_finished_at"] = prog.last_done
+    summary["stage_task_seconds"] = {
+        s: float(sum(r.get("seconds", 0.0) for r in results
+                     if r.get("status") == "computed" and _stage_of_node(r["node"]) == s))
+        for s in stages
+    }
+    if errors:
+        raise FmapflowError(
+            f"{len(errors)} task(s) failed (first: {errors[0]['task']}: {errors[0]['error']}); "
+            f"finished work is kept in {st.path}: fix the cause and rerun the same command "
+            "to resume, `fmapflow status` shows the details"
+        )
+    return summary
+
+
+def _stage_of_node(node: str) -> str:
+    if node.startswith("network/"):
+        return "compose"
+    if "/init/" in node:
+        return f"init {node.split('/')[1]}"
+    return f"level {node.split('/')[1]}"
+
+
+def _summarize(st, results, errors, stages, stage_of, seconds) -> dict[str, Any]:
+    by_stage: dict[str, dict[str, int]] = {s: {"computed": 0, "skipped": 0} for s in stages}
+    for r in results:
+        stage = _stage_of_node(r["node"])
+        by_stage.setdefault(stage, {"computed": 0, "skipped": 0})[r["status"]] += 1
+    set_aside = list(st.meta["shapes"]["failures"])
+    for r in results:
+        set_aside.extend(r.get("failed", []))
+    latent = [r["latent_dim"] for r in results if r["node"].startswith("network/")]
+    summary = {
+        "store": str(st.path),
+        "n_inputs": len(st.meta["inputs"]["ids"]),
+        "n_shapes": int(sum(r["n"] for r in results if r["node"].startswith("network/"))),
+        "latent_dim": int(latent[0]) if latent else None,
+        "levels": len(st.meta["hierarchy"]["levels"]),
+        "stages": by_stage,
+        "set_aside": set_aside,
+        "errors": errors,
+        "seconds": seconds,
+        "finished": not errors,
+    }
+    st.set_meta(last_run=summary)
+    log.info("run %s in %.1f s: %s", "finished" if not errors else "INCOMPLETE", seconds,
+             ", ".join(f"{s}: {v['computed']} computed, {v['skipped']} skipped"
+                       for s, v in by_stage.items()))
+    return summary
+

@@ -1,0 +1,544 @@
+"""The tasks of a run: plain functions of (store path, indices, configuration).
+
+Each runs in a Dask worker (or in the driver's process for a run without a cluster), reads
+what it needs from the store and the input meshes, writes only inside its own store node
+(:mod:`fmapflow.workflow.store`) and returns a small JSON-able summary.  A task whose node
+is already finished and verified returns at once with ``status="skipped"``: rerunning a
+crashed run recomputes only what is missing or damaged.
+
+Stages (paper 3.2): ``scan_batch`` (load, validate, D2) -> ``solve_shape_group`` (bases,
+samples, pairwise correspondences, (7), (8) on a level-1 group) -> ``interlatent_task``
+((12) for the latent spaces of one group's member against its neighbours) ->
+``solve_latent_group`` ((7), (8) on latent spaces) -> ``compose_batch`` ((10)).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from ..config import Config
+from ..errors import FmapflowError, ShapeError
+from ..geometry import compute_basis, load_shape, sample_vertices
+from ..geometry.descriptors import d2_descriptor
+from ..log import get_logger
+from ..maps.correspondence import normalize_correspondences
+from ..network.data import PairCorrespondences
+from ..network.latent import extract_latent
+from ..network.recovery import recover_maps
+from .store import RunStore, init_path, level_path, network_path
+
+__all__ = [
+    "scan_batch",
+    "solve_shape_group",
+    "interlatent_task",
+    "solve_latent_group",
+    "compose_batch",
+    "composed_maps",
+    "stored_basis",
+]
+
+log = get_logger("fmapflow.workflow.tasks")
+
+# A spectral matcher wants more eigenpairs than the network's functional space.
+SPECTRAL_BASIS = 100
+# Relative singular-value cut of the composed pseudo-inverses (extract_latent's rank_tol).
+PINV_RCOND = 1e-2
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        return get_worker().name
+    except Exception:  # not in a worker
+        return "local"
+
+
+# -- stage 0: scan ------------------------------------------------------------------------
+def scan_batch(items: list[tuple[str, str]], config: dict) -> list[dict[str, Any]]:
+    """Load and validate shapes, compute their D2 descriptors (paper 3.2).
+
+    Parameters
+    ----------
+    items : list of (id, path)
+    config : dict
+        :class:`~fmapflow.config.Config` as a dict.
+
+    Returns
+    -------
+    list of dict
+        Per shape ``{"id", "ok", "d2", "n_vertices", "manifold"}`` or ``{"id", "ok": False,
+        "error"}`` for a shape set aside.
+    """
+    cfg = Config(**config)
+    out = []
+    for sid, path in items:
+        try:
+            s = load_shape(path, shape_id=sid)
+            d2 = d2_descriptor(s, seed=cfg.seed)
+            out.append({
+                "id": sid, "ok": True, "d2": d2.tolist(), "n_vertices": s.n_vertices,
+                "manifold": bool(s.is_manifold_mesh and s.n_components == 1),
+            })
+        except ShapeError as exc:
+            out.append({"id": sid, "ok": False, "error": exc.reason})
+        except Exception as exc:  # a shape must never take the batch down with it
+            out.append({"id": sid, "ok": False, "error": f"{type(exc).__name__}: {exc}"})
+    return out
+
+
+# -- stored bases ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StoredBasis:
+    """The part of a :class:`~fmapflow.geometry.Basis` kept in the store: the
+    eigenfunctions at the mesh vertices and the eigenvalues (enough for point
+    correspondences (C, D) and for point-map look-ups)."""
+
+    evecs: np.ndarray  # (n_vertices, K)
+    evals: np.ndarray  # (K,)
+
+    @property
+    def K(self) -> int:
+        return int(self.evecs.shape[1])
+
+    @property
+    def n_points(self) -> int:
+        return int(self.evecs.shape[0])
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.evecs.shape[0])
+
+
+def stored_basis(store: RunStore, group: int, position: int) -> StoredBasis:
+    """Basis of member ``position`` of level-1 group ``group``."""
+    node = level_path(1, group)
+    off = store.read(node, "offsets")["offsets"]
+    ev = store.root[f"{node}/evecs"][int(off[position]): int(off[position + 1])]
+    evals = store.root[f"{node}/evals"][position]
+    return StoredBasis(evecs=np.asarray(ev, dtype=np.float64), evals=np.asarray(evals))
+
+
+def _heat_columns(basis, ids: np.ndarray) -> np.ndarray:
+    """Heat-smoothed point indicators (see :func:`fmapflow.geometry.basis.vertex_functions`)."""
+    t = 1.0 / basis.evals[-1] if basis.evals[-1] > 0 else 0.0
+    return np.exp(-t * basis.evals)[:, None] * basis.evecs[ids].T
+
+
+def _pair_cd(basis_i, basis_j, src: np.ndarray, dst: np.ndarray):
+    C = _heat_columns(basis_i, src)
+    D = np.zeros((basis_j.K, src.size))
+    ok = dst >= 0
+    D[:, ok] = _heat_columns(basis_j, dst[ok])
+    return normalize_correspondences(C, D)
+
+
+# -- stage 1: level-1 groups of shapes --------------------------------------------------
+def _group_pairs(n: int) -> np.ndarray:
+    """All ordered pairs of a group (the paper's single-level setting)."""
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    keep = i != j
+    return np.stack([i[keep], j[keep]], axis=1)
+
+
+def _match(shapes, samples, pairs, matcher: str, bases_big, seed: int) -> np.ndarray:
+    from ..maps.initial import match_samples, prepare_matching
+
+    data = [
+        prepare_matching(s, smp, matcher=matcher, basis=b, seed=seed)
+        for s, smp, b in zip(shapes, samples, bases_big, strict=True)
+    ]
+    return match_samples(data, pairs)
+
+
+def solve_shape_group(
+    store_path: str, group: int, members: list[int], config: dict, *deps: Any
+) -> dict[str, Any]:
+    """Level-1 group: bases, samples, initial correspondences, (7) and (8).
+
+    Shapes whose basis fails are set aside (listed in the result) and the group is solved
+    without them.  Writes ``levels/1/<group>``.
+    """
+    store = RunStore(store_path, mode="r+")
+    node = level_path(1, group)
+    done = store.finished(node)
+    if done is not None:
+        return {"status": "skipped", "node": node, **done.get("summary", {})}
+    t0 = time.perf_counter()
+    cfg = Config(**config)
+    ids = store.meta["shapes"]["ids"]
+    paths = store.meta["shapes"]["paths"]
+    shapes, bases, bases_big, samples, kept, failed = [], [], [], [], [], []
+    for idx in members:
+        try:
+            s = load_shape(paths[idx], shape_id=ids[idx])
+            if cfg.matcher == "spectral":
+                big = compute_basis(s, k=max(SPECTRAL_BASIS, cfg.basis_size), seed=cfg.seed)
+                b = replace(big, evecs=big.evecs[:, : cfg.basis_size],
+                            evals=big.evals[: cfg.basis_size])
+            else:
+                big = None
+                b = compute_basis(s, k=cfg.basis_size, seed=cfg.seed)
+            smp = sample_vertices(s, cfg.samples, seed=cfg.seed)
+        except (ShapeError, FmapflowError, np.linalg.LinAlgError, ValueError) as exc:
+            reason = getattr(exc, "reason", None) or f"{type(exc).__name__}: {exc}"
+            log.warning("set aside shape %s: %s", ids[idx], reason)
+            failed.append({"id": ids[idx], "path": paths[idx], "reason": reason})
+            continue
+        shapes.append(s)
+        bases.append(b)
+        bases_big.append(big)
+        samples.append(smp)
+        kept.append(idx)
+    t_basis = time.perf_counter() - t0
+    n = len(kept)
+    if n == 0:
+        raise FmapflowError(f"group {group}: every shape failed: {failed}")
+    K = cfg.basis_size
+    if n == 1:
+        Y = np.eye(K)[None]
+        Yp = np.eye(K)[None]
+        stats: dict[str, Any] = {"pairs": 0}
+    else:
+        pairs = _group_pairs(n)
+        t1 = time.perf_counter()
+        matches = _match(shapes, samples, pairs, cfg.matcher, bases_big, cfg.seed)
+        t_match = time.perf_counter() - t1
+        Cs, Ds = [], []
+        for (i, j), img in zip(pairs, matches, strict=True):
+            C, D = _pair_cd(bases[i], bases[j], samples[i], np.asarray(img))
+            Cs.append(C)
+            Ds.append(D)
+        corr = PairCorrespondences.from_arrays(
+            pairs, np.stack(Cs), np.stack(Ds), basis_sizes=np.full(n, K), source=node
+        )
+        t2 = time.perf_counter()
+        rec = recover_maps(corr)
+        t3 = time.perf_counter()
+        lat = extract_latent(rec.X, corr.basis_sizes, sigma_cut=cfg.sigma_cut, mu=cfg.mu)
+        t4 = time.perf_counter()
+        Y, Yp = lat.Y, lat.Y_pinv
+        stats = {
+            "pairs": int(len(pairs)), "dropped": float(np.mean(np.asarray(matches) < 0)),
+            "match_seconds": t_match, "recovery_seconds": t3 - t2,
+            "recovery_iterations": int(rec.iterations), "extraction_seconds": t4 - t3,
+        }
+    # Representatives: the shapes of this group that the inter-latent problems (12) of the
+    # levels above sample their shape pairs from; their cleaned meshes are kept so those
+    # tasks need not re-read and re-clean input files.
+    reps = _choose(n, _reps_count(cfg), [cfg.seed, 1, group])
+    rep_v = [np.asarray(shapes[p].vertices) for p in reps]
+    rep_f = [np.asarray(shapes[p].faces) for p in reps]
+    offsets = np.concatenate([[0], np.cumsum([b.n_vertices for b in bases])]).astype(np.int64)
+    evecs = np.concatenate([np.asarray(b.evecs[: b.n_vertices]) for b in bases])
+    # file vertex id of every stored vertex (meshes may lose vertices to cleaning)
+    vids = np.concatenate([
+        np.arange(s.n_vertices) if s.source_vertex_ids is None else s.source_vertex_ids
+        for s in shapes
+    ]).astype(np.int64)
+    summary = {
+        "level": 1, "group": group, "n": n, "latent_dim": int(Y.shape[1]),
+        "failed": failed, "seconds": time.perf_counter() - t0, "basis_seconds": t_basis,
+        "kinds": sorted({b.kind for b in bases}), "worker": _worker_name(), **stats,
+    }
+    store.write_node(
+        node,
+        {
+            "members": np.asarray(kept, dtype=np.int64),
+            "samples": np.stack(samples).astype(np.int64),
+            "evals": np.stack([np.asarray(b.evals) for b in bases]),
+            "evecs": evecs.astype(np.float32),
+            "offsets": offsets,
+            "vertex_ids": vids,
+            "Y": Y, "Y_pinv": Yp,
+            "reps": np.asarray(reps, dtype=np.int64),
+            "rep_vertices": np.concatenate(rep_v),
+            "rep_faces": np.concatenate(rep_f).astype(np.int64),
+            "rep_offsets": np.array([[0, 0]] + np.cumsum(
+                [[len(v), len(f)] for v, f in zip(rep_v, rep_f, strict=True)], axis=0
+            ).tolist(), dtype=np.int64),
+        },
+        {"summary": summary},
+    )
+    return {"status": "computed", "node": node, **summary}
+
+
+def _reps_count(cfg: Config) -> int:
+    """Shapes per side so that side x side >= the pairs of (12)."""
+    return int(np.ceil(np.sqrt(cfg.interlatent_pairs)))
+
+
+def _choose(n: int, r: int, seed) -> list[int]:
+    """r of range(n), seeded, sorted."""
+    rng = np.random.default_rng(seed)
+    return sorted(int(x) for x in rng.choice(n, min(r, n), replace=False))
+
+
+def _representatives(store: RunStore, level: int, group: int, cfg: Config) -> list[int]:
+    """Shape indices a group's side of (12) samples from: the level-1 representatives, or
+    a seeded choice among those of its sub-groups."""
+    h = store.meta["hierarchy"]
+    if level == 1:
+        d = store.read(level_path(1, group), "members", "reps")
+        return [int(d["members"][p]) for p in d["reps"]]
+    pool = [s for g in h["levels"][level - 1][group]
+            for s in _representatives(store, level - 1, g, cfg)]
+    return [pool[k] for k in _choose(len(pool), _reps_count(cfg), [cfg.seed, level, group])]
+
+
+def _rep_shape(store: RunStore, group: int, shape: int):
+    """The cleaned mesh of a representative shape of a level-1 group."""
+    from ..geometry.mesh import shape_from_arrays
+
+    node = level_path(1, group)
+    d = store.read(node, "members", "reps", "rep_offsets")
+    pos = int(np.flatnonzero(d["members"] == shape)[0])
+    k = int(np.flatnonzero(d["reps"] == pos)[0])
+    (v0, f0), (v1, f1) = d["rep_offsets"][k], d["rep_offsets"][k + 1]
+    V = store.root[f"{node}/rep_vertices"][int(v0): int(v1)]
+    F = store.root[f"{node}/rep_faces"][int(f0): int(f1)]
+    return shape_from_arrays(V, F, shape_id=store.meta["shapes"]["ids"][shape]), pos
+
+
+# -- composition through the hierarchy ---------------------------------------------------
+def _node_maps(store: RunStore, level: int, group: int):
+    d = store.read(level_path(level, group), "members", "Y", "Y_pinv")
+    return d["members"], d["Y"], d["Y_pinv"]
+
+
+def composed_maps(
+    store: RunStore, level: int, group: int, shapes: list[int] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Latent maps of the shapes under a group into its latent space, by (10).
+
+    Parameters
+    ----------
+    store : RunStore
+    level, group : int
+        A finished group node.
+    shapes : list of int, optional
+        Shape indices to return (default: all shapes under the group).
+
+    Returns
+    -------
+    ids : ndarray of int64, shape (n,)
+        Shape indices (those set aside at level 1 are absent).
+    Y : ndarray, shape (n, L, K)
+        ``Y_i = Ybar_G ... Y_{i,g}``: shape functions -> latent functions of the group.
+    Y_pinv : ndarray, shape (n, K, L)
+    """
+    members, Y, Yp = _node_maps(store, level, group)
+    if level == 1:
+        ids = members
+        if shapes is not None:
+            pos = {int(s): p for p, s in enumerate(ids)}
+            sel = [pos[s] for s in shapes if s in pos]
+            return ids[sel], Y[sel], Yp[sel]
+        return ids, Y, Yp
+    out_ids, out_Y, out_Yp = [], [], []
+    for p, sub in enumerate(members):
+        sid, sY, sYp = composed_maps(store, level - 1, int(sub), shapes)
+        if len(sid) == 0:
+            continue
+        La = sY.shape[1]
+        out_ids.append(sid)
+        out_Y.append(np.einsum("ab,nbk->nak", Y[p][:, :La], sY))
+        out_Yp.append(np.einsum("nkb,ba->nka", sYp, Yp[p][:La, :]))
+    if not out_ids:
+        L, K = Y.shape[1], store.meta["config"]["basis_size"]
+        return np.empty(0, np.int64), np.empty((0, L, K)), np.empty((0, K, L))
+    return np.concatenate(out_ids), np.concatenate(out_Y), np.concatenate(out_Yp)
+
+
+def _member_dims(store: RunStore, level: int, group: int) -> np.ndarray:
+    """Latent dimensions of the members (level-1 groups' latent spaces) of a group."""
+    subs = store.meta["hierarchy"]["levels"][level - 1][group]
+    dims = []
+    for g in subs:
+        m = store.marker(level_path(level - 1, g))
+        if m is None:
+            raise FmapflowError(f"{level_path(level - 1, g)} is not finished")
+        dims.append(int(m["summary"]["latent_dim"]))
+    return np.asarray(dims, dtype=np.int64)
+
+
+def _group_of_shape(store: RunStore) -> dict[int, int]:
+    return {s: g for g, mem in enumerate(store.meta["hierarchy"]["levels"][0]) for s in mem}
+
+
+# -- upper levels: (12) and the latent-space solve --------------------------------------
+def interlatent_task(
+    store_path: str, level: int, group: int, member: int, neighbors: list[int], config: dict,
+    *deps: Any,
+) -> dict[str, Any]:
+    """Inter-latent initial maps (12) from member ``member`` of an upper-level group to each
+    of its ``neighbors`` (positions in the group's member list), over
+    ``config.interlatent_pairs`` random shape pairs each.  Writes
+    ``levels/<level>/<group>/init/<member>``."""
+    from ..maps.initial import match_samples, prepare_matching
+    from ..network.interlatent import interlatent_map
+
+    store = RunStore(store_path, mode="r+")
+    node = init_path(level, group, member)
+    done = store.finished(node)
+    if done is not None:
+        return {"status": "skipped", "node": node, **done.get("summary", {})}
+    t0 = time.perf_counter()
+    cfg = Config(**config)
+    h = store.meta["hierarchy"]
+    sub_groups = h["levels"][level - 1][group]  # level-(level-1) group ids of the members
+    rng = np.random.default_rng([cfg.seed, level, group, member])
+    g_of = _group_of_shape(store)
+    cache: dict[int, Any] = {}
+
+    def shape_data(s: int):
+        """(basis, samples, matching data) of representative shape s."""
+        if s not in cache:
+            g = g_of[s]
+            shape, p = _rep_shape(store, g, s)
+            b = stored_basis(store, g, p)
+            smp = np.asarray(store.read_rows(level_path(1, g), "samples", p))
+            big = None
+            if cfg.matcher == "spectral":
+                big = compute_basis(shape, k=max(SPECTRAL_BASIS, cfg.basis_size), seed=cfg.seed)
+            md = prepare_matching(shape, smp, matcher=cfg.matcher, basis=big, seed=cfg.seed)
+            cache[s] = (b, smp, md)
+        return cache[s]
+
+    def side(pos: int):
+        reps = _representatives(store, level - 1, int(sub_groups[pos]), cfg)
+        ids_, Y_, Yp_ = composed_maps(store, level - 1, int(sub_groups[pos]), reps)
+        return ids_, Y_, Yp_
+
+    src_ids, src_Y, _ = side(member)
+    pick_src = np.arange(len(src_ids))
+    Lmax = int(_member_dims(store, level, group).max())
+    X_out, edges, stats = [], [], []
+    for nb in neighbors:
+        dst_ids, _, dst_Yp = side(nb)
+        pp = [(a, b) for a in pick_src for b in range(len(dst_ids))]
+        if len(pp) > cfg.interlatent_pairs:
+            sel = rng.choice(len(pp), cfg.interlatent_pairs, replace=False)
+            pp = [pp[k] for k in np.sort(sel)]
+        # one match call over the sampled pairs (shapes indexed locally)
+        local = sorted({int(src_ids[a]) for a, _ in pp} | {int(dst_ids[b]) for _, b in pp})
+        loc = {s: k for k, s in enumerate(local)}
+        data = [shape_data(s) for s in local]
+        pairs = np.array([[loc[int(src_ids[a])], loc[int(dst_ids[b])]] for a, b in pp])
+        t1 = time.perf_counter()
+        matches = match_samples([d[2] for d in data], pairs)
+        t_match = time.perf_counter() - t1
+        A, B, Dm = [], [], []
+        for (a, b), (li, lj), img in zip(pp, pairs, matches, strict=True):
+            bi, smp_i, _ = data[li]
+            bj, _, _ = data[lj]
+            C, D = _pair_cd(bi, bj, smp_i, np.asarray(img))
+            A.append(dst_Yp[b])            # (K, L_nb)
+            B.append(src_Y[a] @ C)          # (L_member, m)
+            Dm.append(D)
+        res = interlatent_map(np.stack(A), np.stack(B), np.stack(Dm))
+        X = np.zeros((Lmax, Lmax))
+        X[: res.X.shape[0], : res.X.shape[1]] = res.X
+        X_out.append(X)
+        edges.append((member, nb))
+        stats.append({"neighbor": nb, "objective": res.objective,
+                      "iterations": res.iterations, "match_seconds": t_match,
+                      "solve_seconds": res.seconds})
+    summary = {"level": level, "group": group, "member": member, "edges": len(edges),
+               "seconds": time.perf_counter() - t0, "worker": _worker_name(), "stats": stats}
+    store.write_node(
+        node,
+        {"edges": np.asarray(edges, dtype=np.int64).reshape(-1, 2),
+         "X": np.asarray(X_out).reshape(-1, Lmax, Lmax)},
+        {"summary": summary},
+    )
+    return {"status": "computed", "node": node, **summary}
+
+
+def solve_latent_group(
+    store_path: str, level: int, group: int, config: dict, *deps: Any
+) -> dict[str, Any]:
+    """Single-level algorithm on the latent spaces of an upper-level group: (7) with the
+    inter-latent maps as correspondences (C = I, D = Xbar_kl^init), then (8).
+    Writes ``levels/<level>/<group>`` (``Y``: ``Ybar_{k,G}``)."""
+    store = RunStore(store_path, mode="r+")
+    node = level_path(level, group)
+    done = store.finished(node)
+    if done is not None:
+        return {"status": "skipped", "node": node, **done.get("summary", {})}
+    t0 = time.perf_counter()
+    cfg = Config(**config)
+    h = store.meta["hierarchy"]
+    sub_groups = h["levels"][level - 1][group]
+    n = len(sub_groups)
+    dims = _member_dims(store, level, group)
+    Lmax = int(dims.max())
+    if n == 1:
+        L = int(dims[0])
+        Y = np.eye(L, Lmax)[None]
+        Yp = np.eye(Lmax, L)[None]
+        stats: dict[str, Any] = {"pairs": 0}
+    else:
+        pairs, Cs, Ds = [], [], []
+        for k in range(n):
+            d = store.read(init_path(level, group, k), "edges", "X")
+            for (a, b), X in zip(d["edges"], d["X"], strict=True):
+                pairs.append((int(a), int(b)))
+                # the latent basis of member a itself (zero beyond its dimension)
+                Cs.append(np.diag((np.arange(Lmax) < dims[a]).astype(float)))
+                Ds.append(X)
+        K = Lmax
+        C = np.stack(Cs)
+        D = np.stack(Ds)
+        corr = PairCorrespondences.from_arrays(
+            np.asarray(pairs), C, D, basis_sizes=dims, source=node
+        )
+        t1 = time.perf_counter()
+        rec = recover_maps(corr)
+        t2 = time.perf_counter()
+        lat = extract_latent(rec.X, corr.basis_sizes, sigma_cut=cfg.sigma_cut, mu=cfg.mu)
+        t3 = time.perf_counter()
+        L = lat.Y.shape[1]
+        Y = np.zeros((n, L, Lmax))
+        Yp = np.zeros((n, Lmax, L))
+        Y[:, :, :K] = lat.Y
+        Yp[:, :K, :] = lat.Y_pinv
+        stats = {"pairs": len(pairs), "recovery_seconds": t2 - t1,
+                 "recovery_iterations": int(rec.iterations), "extraction_seconds": t3 - t2}
+    summary = {"level": level, "group": group, "n": n, "latent_dim": int(Y.shape[1]),
+               "seconds": time.perf_counter() - t0, "worker": _worker_name(), **stats}
+    store.write_node(
+        node,
+        {"members": np.asarray(sub_groups, dtype=np.int64), "Y": Y, "Y_pinv": Yp},
+        {"summary": summary},
+    )
+    return {"status": "computed", "node": node, **summary}
+
+
+# -- the network: composition (10) ------------------------------------------------------
+def compose_batch(store_path: str, batch: int, shapes: list[int], *deps: Any) -> dict[str, Any]:
+    """Compose ``Y_i`` in the unified latent space for a batch of shapes (10).
+    Writes ``network/<batch>``."""
+    store = RunStore(store_path, mode="r+")
+    node = network_path(batch)
+    done = store.finished(node)
+    if done is not None:
+        return {"status": "skipped", "node": node, **done.get("summary", {})}
+    t0 = time.perf_counter()
+    top = len(store.meta["hierarchy"]["levels"])
+    ids, Y, _ = composed_maps(store, top, 0, shapes)
+    # Y_i^+ is the pseudo-inverse of the composed Y_i (as in (6)); the product of the
+    # per-level pseudo-inverses is one only approximately, and the exact one makes the
+    # composed network cycle-consistent.
+    Yp = np.stack([np.linalg.pinv(y, rcond=PINV_RCOND) for y in Y]) if len(Y) else _
+    order = np.argsort(ids, kind="stable")
+    summary = {"batch": batch, "n": int(len(ids)), "latent_dim": int(Y.shape[1]),
+               "seconds": time.perf_counter() - t0, "worker": _worker_name()}
+    store.write_node(
+        node, {"members": ids[order], "Y": Y[order], "Y_pinv": Yp[order]}, {"summary": summary}
+    )
+    return {"status": "computed", "node": node, **summary}

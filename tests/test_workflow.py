@@ -1,0 +1,275 @@
+"""The multi-level workflow on Dask with its Zarr store: results, resume, damage, clusters.
+
+One small generated collection (16 chairs, two levels of groups of 8) keeps every run to
+seconds; the big runs are in benchmarks/bench_multilevel.py.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fmapflow.config import Config
+from fmapflow.errors import FmapflowError, InputError
+from fmapflow.synth.collection import write_collection
+from fmapflow.workflow.access import open_network, run_status, transfer_vertices
+from fmapflow.workflow.run import run_collection
+from fmapflow.workflow.store import RunStore
+
+distributed = pytest.importorskip("distributed")
+
+CFG = Config(levels=2, group_size=8, basis_size=20, samples=40, interlatent_pairs=16)
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@pytest.fixture(scope="module")
+def client():
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster, Client(cluster) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def chairs(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("chairs")
+    write_collection(root, family="chairs", count=16, seed=3)
+    return root
+
+
+@pytest.fixture(scope="module")
+def finished(client, chairs, tmp_path_factory) -> tuple[Path, dict]:
+    store = tmp_path_factory.mktemp("runs") / "ref.zarr"
+    summary = run_collection(chairs / "shapes", store, config=CFG, client=client)
+    return store, summary
+
+
+def _computed(summary: dict) -> dict[str, int]:
+    return {k: v["computed"] for k, v in summary["stages"].items()}
+
+
+def test_run_finishes_with_a_consistent_network(finished):
+    store, summary = finished
+    assert summary["finished"] and summary["levels"] == 2
+    assert summary["n_shapes"] == 16 and not summary["set_aside"]
+    assert _computed(summary)["level 1"] == 2
+    net = open_network(store)
+    assert net.n_shapes == 16 and net.latent_dim > 0
+    # (10) composes Y_i = Ybar_k Y_{i,k}: X_ij = Y_j^+ Y_i must be cycle-consistent, also
+    # for triples spanning both level-1 groups
+    rng = np.random.default_rng(1)
+    errs = [net.cycle_error(*rng.choice(16, 3, replace=False)) for _ in range(200)]
+    assert np.median(errs) < 1e-8 and np.max(errs) < 1e-3
+    st = run_status(store, verify=True)
+    assert st["finished"] and st["stages"]["level 1"] == {"done": 2, "total": 2}
+
+
+def test_rerun_skips_everything_and_changes_nothing(finished, client, chairs):
+    store, _ = finished
+    before = open_network(store)
+    again = run_collection(chairs / "shapes", store, config=CFG, client=client)
+    assert sum(_computed(again).values()) == 0
+    after = open_network(store)
+    np.testing.assert_array_equal(before.Y, after.Y)
+
+
+def test_damaged_and_missing_blocks_are_recomputed(finished, client, chairs, tmp_path):
+    store = tmp_path / "copy.zarr"
+    shutil.copytree(finished[0], store)
+    before = open_network(store)
+    # a truncated chunk in one level-1 group, a lost marker in the upper level
+    chunk = next((store / "levels/1/0/Y/c").rglob("*"))
+    while chunk.is_dir():
+        chunk = next(chunk.iterdir())
+    chunk.write_bytes(chunk.read_bytes()[:10])
+    shutil.rmtree(store / "levels/2/0/_done")
+    assert RunStore(store).finished("levels/1/0") is None
+    assert RunStore(store).finished("levels/1/1") is not None
+    again = run_collection(chairs / "shapes", store, config=CFG, client=client)
+    done = _computed(again)
+    assert done["level 1"] == 1 and done["init 2"] == 0 and done["level 2"] == 1
+    np.testing.assert_allclose(open_network(store).Y, before.Y, atol=1e-10)
+
+
+def test_silently_zeroed_block_is_detected(finished, tmp_path):
+    store = tmp_path / "zeroed.zarr"
+    shutil.copytree(finished[0], store)
+    st = RunStore(store, mode="r+")
+    y = st.root["levels/1/1/Y"]
+    y[0] = 0.0  # valid chunk, wrong content: only the digest can tell
+    assert st.finished("levels/1/1") is None
+    assert st.finished("levels/1/0") is not None
+
+
+def test_changed_configuration_is_refused(finished, client, chairs):
+    with pytest.raises(InputError, match="basis_size"):
+        run_collection(chairs / "shapes", finished[0], config=replace(CFG, basis_size=12),
+                       client=client)
+
+
+def test_bad_shape_is_set_aside(client, chairs, tmp_path):
+    src = tmp_path / "in"
+    shutil.copytree(chairs / "shapes", src)
+    for p in sorted(src.iterdir())[8:]:
+        p.unlink()
+    (src / "broken.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 7\n")
+    summary = run_collection(src, tmp_path / "s.zarr", config=replace(CFG, levels=1),
+                             client=client)
+    assert summary["n_shapes"] == 8
+    (bad,) = summary["set_aside"]
+    assert bad["id"] == "broken" and bad["path"].endswith("broken.obj") and bad["reason"]
+    with pytest.raises(InputError, match="set aside"):
+        transfer_vertices(tmp_path / "s.zarr", "broken", "chair_000000", [0])
+
+
+def test_transfer_across_groups(finished, chairs):
+    store, _ = finished
+    from fmapflow.synth.chairs import true_correspondence
+    from fmapflow.synth.collection import load_truth
+
+    groups = RunStore(store).meta["hierarchy"]["levels"][0]
+    ids = RunStore(store).meta["shapes"]["ids"]
+    a, b = ids[groups[0][0]], ids[groups[1][0]]
+    verts = np.arange(0, 400, 7)
+    out = transfer_vertices(store, a, b, verts)
+    assert out.shape == verts.shape
+    # the same shape maps (nearly) onto itself
+    self_map = transfer_vertices(store, a, a, verts)
+    ta, tb = load_truth(chairs / "truth" / f"{a}.npz"), load_truth(chairs / "truth" / f"{b}.npz")
+    true = true_correspondence(ta, tb, vertices=verts)
+    from fmapflow.geometry import load_shape
+
+    va = load_shape(chairs / "shapes" / f"{a}.obj").vertices
+    vb = load_shape(chairs / "shapes" / f"{b}.obj").vertices
+    scale_a, scale_b = np.ptp(va, axis=0).max(), np.ptp(vb, axis=0).max()
+    assert np.median(np.linalg.norm(va[self_map] - va[verts], axis=1)) < 0.05 * scale_a
+    ok = true >= 0
+    err = np.linalg.norm(vb[out[ok]] - vb[true[ok]], axis=1)
+    assert np.median(err) < 0.15 * scale_b
+    # the CLI prints the same ids
+    cli = subprocess.run(
+        [sys.executable, "-m", "fmapflow.cli", "-q", "transfer", "--store", str(store),
+         "--source", a, "--target", b, "--vertices", ",".join(map(str, verts))],
+        capture_output=True, text=True, env=ENV, check=True,
+    )
+    assert [int(x) for x in cli.stdout.split()] == out.tolist()
+
+
+def test_transfer_rejects_bad_vertices(finished):
+    store, _ = finished
+    ids = RunStore(store).meta["shapes"]["ids"]
+    with pytest.raises(InputError, match="out of range"):
+        transfer_vertices(store, ids[0], ids[1], [10**7])
+    with pytest.raises(InputError, match="no shape"):
+        transfer_vertices(store, "nope", ids[1], [0])
+
+
+# -- a real cluster: `dask scheduler` + two `dask worker` subprocesses ------------------
+def _dask_bin() -> str:
+    exe = Path(sys.executable).with_name("dask")
+    if not exe.exists():
+        pytest.skip("the `dask` command is not installed beside this Python")
+    return str(exe)
+
+
+@pytest.fixture
+def cluster(tmp_path):
+    dask = _dask_bin()
+    sched_file = tmp_path / "scheduler.json"
+    procs = [subprocess.Popen(
+        [dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--dashboard-address",
+         "127.0.0.1:0", "--scheduler-file", str(sched_file)],
+        env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )]
+    for _ in range(100):
+        if sched_file.exists():
+            break
+        time.sleep(0.2)
+    for k in range(2):
+        procs.append(subprocess.Popen(
+            [dask, "worker", "--scheduler-file", str(sched_file), "--nthreads", "1",
+             "--name", f"w{k}", "--host", "127.0.0.1", "--no-dashboard"],
+            env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        ))
+    yield sched_file, procs
+    for p in procs:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+
+
+def _wait_for(predicate, timeout: float = 120.0) -> None:
+    t0 = time.time()
+    while not predicate():
+        if time.time() - t0 > timeout:
+            raise TimeoutError
+        time.sleep(0.2)
+
+
+def _markers(store: Path, pattern: str = "levels/1/*/_done") -> int:
+    return len(list(store.glob(pattern)))
+
+
+def test_real_cluster_survives_a_killed_worker(cluster, chairs, finished, tmp_path):
+    sched_file, procs = cluster
+    store = tmp_path / "cluster.zarr"
+    result: dict = {}
+
+    def drive():
+        try:
+            result["summary"] = run_collection(chairs / "shapes", store, config=CFG,
+                                               scheduler_file=str(sched_file))
+        except Exception as exc:  # surfaced by the assertion below
+            result["error"] = exc
+
+    t = threading.Thread(target=drive)
+    t.start()
+    # kill one worker (its whole process group, nanny included) while level 1 runs
+    _wait_for(lambda: (store / "levels/1").is_dir())
+    time.sleep(1.0)
+    os.killpg(procs[1].pid, signal.SIGKILL)
+    t.join(timeout=600)
+    assert "error" not in result, result.get("error")
+    assert result["summary"]["finished"]
+    # same network as the run on the embedded cluster
+    np.testing.assert_allclose(open_network(store).Y, open_network(finished[0]).Y, atol=1e-10)
+
+
+def test_killed_driver_resumes_without_recomputing(cluster, chairs, finished, tmp_path):
+    sched_file, _ = cluster
+    store = tmp_path / "resume.zarr"
+    cmd = [sys.executable, "-m", "fmapflow.cli", "-q", "run", "--input", str(chairs / "shapes"),
+           "--store", str(store), "--scheduler-file", str(sched_file), "--levels", "2",
+           "--group-size", "8", "--basis-size", "20", "--samples", "40",
+           "--interlatent-pairs", "16"]
+    driver = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    _wait_for(lambda: _markers(store) >= 1, timeout=300)
+    driver.send_signal(signal.SIGKILL)
+    driver.wait()
+    time.sleep(3.0)  # tasks already running on the workers may still finish
+    finished_before = _markers(store)
+    summary = run_collection(chairs / "shapes", store,
+                             config=Config(**{**CFG.__dict__}), scheduler_file=str(sched_file))
+    assert summary["finished"]
+    assert summary["stages"]["level 1"]["skipped"] >= finished_before >= 1
+    assert summary["stages"]["level 1"]["computed"] == 2 - summary["stages"]["level 1"]["skipped"]
+    np.testing.assert_allclose(open_network(store).Y, open_network(finished[0]).Y, atol=1e-10)
+
+
+def test_scheduler_options_are_validated(tmp_path, chairs):
+    with pytest.raises((InputError, FmapflowError), match="scheduler file"):
+        run_collection(chairs / "shapes", tmp_path / "x.zarr", config=CFG,
+                       scheduler_file=str(tmp_path / "missing.json"))
