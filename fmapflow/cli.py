@@ -63,12 +63,18 @@ def _cmd_solve(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from .pipeline import run_demo
+    if args.oracle:
+        from .pipeline import run_demo
 
-    summary = run_demo(
-        args.out, count=args.count, seed=args.seed, outlier_fraction=args.outliers,
-        basis_size=args.basis_size, samples=args.samples,
-    )
+        summary = run_demo(
+            args.out, count=args.count or 20, seed=args.seed, outlier_fraction=args.outliers,
+            basis_size=args.basis_size, samples=args.samples,
+        )
+    else:
+        from .workflow.demo import run_main_demo
+
+        summary = run_main_demo(args.out, count=args.count or 120, workers=args.workers,
+                                seed=args.seed)
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -79,7 +85,8 @@ def _config_from(args: argparse.Namespace):
     return Config(
         basis_size=args.basis_size, samples=args.samples, group_size=args.group_size,
         interlatent_pairs=args.interlatent_pairs, levels=args.levels, matcher=args.matcher,
-        latent_graph=args.latent_graph, latent_knn=args.latent_knn, seed=args.seed,
+        latent_graph=args.latent_graph, latent_knn=args.latent_knn, pair_knn=args.pair_knn,
+        seed=args.seed,
     )
 
 
@@ -200,15 +207,23 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser(
         "demo", help="the main job on an embedded default collection",
-        description="Generate a small synthetic chair collection (if absent), compute bases, "
-        "samples and correspondences, solve the consistent map network and score it against "
-        "the generator's ground truth. Writes the network, a JSON summary and a plot to --out.",
+        description="Generate a synthetic chair collection (if absent), run the multi-level "
+        "workflow on an embedded LocalCluster into a local Zarr store (out/demo/run.zarr; "
+        "`fmapflow status` and `fmapflow transfer` work on it), and score the network against "
+        "the generator's ground truth, next to the pairwise initial maps. Writes a JSON "
+        "summary and a plot to --out. Rerunning resumes. With --oracle: the single-level "
+        "solver alone on the generator's correspondences with planted outliers.",
     )
     d.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
-    d.add_argument("--count", type=int, default=20, help="shapes (default 20)")
+    d.add_argument("--count", type=int, default=None,
+                   help="shapes (default 120; 20 with --oracle)")
+    d.add_argument("--workers", type=int, default=None,
+                   help="LocalCluster workers (default: one per core)")
     d.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    d.add_argument("--oracle", action="store_true",
+                   help="single-level demo on ground-truth correspondences with outliers")
     d.add_argument("--outliers", type=float, default=0.2,
-                   help="fraction of correspondences replaced by outliers (default 0.2)")
+                   help="--oracle: fraction of correspondences replaced by outliers (0.2)")
     d.add_argument("--basis-size", type=int, default=30, help="K (default 30)")
     d.add_argument("--samples", type=int, default=60, help="samples per shape (default 60)")
     d.set_defaults(func=_cmd_demo)
@@ -250,6 +265,9 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
                    help="which latent-space pairs get an initial map at upper levels "
                    "(default knn)")
     r.add_argument("--latent-knn", type=int, default=10, help="k of that graph (default 10)")
+    r.add_argument("--pair-knn", type=int, default=0,
+                   help="match each shape only with its k nearest group mates in D2 (both "
+                   "directions; 0 = all ordered pairs of a group, the default)")
     r.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     where = r.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, default=None,

@@ -38,6 +38,13 @@ class Config:
     matcher : {"auto", "rigid", "spectral"}
         Pairwise initial correspondences (:mod:`fmapflow.maps.initial`); "auto" picks from
         the shapes.  Stored resolved.
+    pair_knn : int
+        Level-1 pair graph: each shape is matched to its ``pair_knn`` nearest group mates
+        in D2 (both directions, the graph made connected); 0 = all ordered pairs (the
+        paper's single-level setting).
+    d2_pairs : int
+        Point pairs of each D2 histogram (sampling noise about ``sqrt(64 / d2_pairs)`` in
+        L1; grouping does not need more).
     grouping_knn : int
         k of the D2 kNN graph used for region growing (paper 3.2).
     latent_graph : {"knn", "complete"}
@@ -57,6 +64,8 @@ class Config:
     sigma_cut: float = 0.1
     levels: int | None = None
     matcher: str = "auto"
+    pair_knn: int = 0
+    d2_pairs: int = 32768
     grouping_knn: int = 10
     latent_graph: str = "knn"
     latent_knn: int = 10

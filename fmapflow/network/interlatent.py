@@ -21,16 +21,41 @@ Two solvers share one entry point, :func:`interlatent_map`:
     Iteratively reweighted least squares in numpy.  Each iteration minimizes the weighted
     quadratic ``sum_p sum_c w_pc ||A_p X b_pc - d_pc||^2`` with
     ``w_pc = 1 / max(||r_pc||, eps)``; that is the majorize-minimize step of the
-    Huber-smoothed objective, so the smoothed objective decreases monotonically.  The
-    normal equations ``sum_p (A_p^T A_p) X (B_p W_p B_p^T) = sum_p A_p^T D_p W_p B_p^T``
-    are assembled in vec(X) from their Kronecker structure with one
-    (P, L_l^2) x (P, L_k^2) product and solved by Cholesky.  ``eps`` is annealed
-    by 10 per iteration from the median residual down to a floor (1e-12 times the mean
-    column norm of D), and the iteration stops on a certified duality gap (see
-    :func:`interlatent_map`).  Measured on planted problems at the paper's size (P = 60,
-    L = 30, K = 30, m = 60, 20 % outliers, one core): 8-11 iterations of ~20 ms at
-    tol = 1e-6 (benchmarks/bench_interlatent.py); slowly converging cases (no column fits
-    exactly at the optimum) need ~30 iterations for tol = 1e-9.
+    Huber-smoothed objective, so the smoothed objective decreases monotonically.  ``eps``
+    is annealed by 10 per iteration from the median residual down to a floor (1e-12 times
+    the mean column norm of D).
+
+    Shared targets.  In the multi-level run the P = 60 pairs come from 8 x 8 shapes and
+    ``A_p = Y_j^+`` depends only on the target shape j: exactly equal A_p's are grouped
+    (or given once, ``A`` of shape (J, K, L_l) with ``target``), so the normal operator
+    is ``X -> sum_j G_j X M_j`` with ``G_j = A_j^T A_j`` and
+    ``M_j = sum_{t(p)=j} B_p W_p B_p^T`` -- J ~ 8 terms instead of P.
+
+    Linear solves (``linear_solver``).  "cholesky": the (L_l L_k)^2 normal matrix
+    ``sum_j G_j (x) M_j`` is assembled and factored (the original path; ~0.1 s per
+    factorization at L = 40).  "cg" (the "auto" choice when L_l L_k > 400):
+    matrix-free preconditioned conjugate gradients on X, warm-started from the previous
+    iterate, to relative residual 1e-13; the preconditioner is the nearest Kronecker
+    product ``G* (x) M*`` of the operator (exact for J = 1), inverted by
+    eigendecompositions; ~10-20 CG iterations of ~0.1 ms per IRLS step.
+
+    Stopping.  Once the relative objective change is below ``tol`` the duality gap is
+    certified (see :func:`interlatent_map`) with, cheapest first: the projection of
+    ``W R`` onto the dual equality, the same with the exactly fitted columns freed, and
+    the tangent dual of :func:`_tangent_gap` (unit residual directions corrected
+    orthogonally to themselves, by a Newton-type PCG solve), whose gap is of the order of
+    the true -- quadratic -- suboptimality instead of the linear stationarity residual;
+    it certifies tol = 1e-6 several iterations earlier on real inter-latent problems,
+    where no column fits exactly.  Every candidate is a feasible dual point up to the
+    residual of its linear solve, which is charged to the gap (``||E||_F ||X||_F``).
+
+    Measured (one core, OPENBLAS_NUM_THREADS=1): problems captured from a real 60-shape
+    multi-level run (P = 60, K = 30, L = 30-36, 8 targets): the original code took
+    1.0-2.7 s and 15-18 iterations (two of six stalled at gap ~5e-5), this one
+    0.05-0.12 s and 6-10 iterations, all certified at tol = 1e-6; the run-structured
+    planted benchmark at L = 40 (benchmarks/bench_interlatent.py): ~15-25x faster than
+    the dense path in the same run.  Slowly converging cases (no column fits exactly,
+    tight tol) need ~25 iterations for tol = 1e-9.
 ``"cvxpy"``
     The reference: (12) in CVXPY with auxiliary variables ``U_p = A_p X`` or
     ``Z_p = X B_p`` (whichever is smaller), so that each second-order cone touches L_k or
@@ -73,6 +98,10 @@ __all__ = [
 log = logging.getLogger("fmapflow.network")
 
 Method = Literal["irls", "cvxpy"]
+LinearSolver = Literal["auto", "cholesky", "cg"]
+
+#: Default ``tol`` of the irls solver (relative objective change and certified gap).
+DEFAULT_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -97,6 +126,11 @@ class InterlatentResult:
         irls: the relative duality gap at the end (a certified bound
         ``(objective - optimum) / objective <= gap`` up to the tiny ridge residual); NaN for
         cvxpy.
+    cg_iterations : int
+        irls: total PCG iterations (IRLS steps with the CG linear solver, and the tangent
+        certificate, which always uses PCG); 0 for cvxpy.
+    groups : int
+        Number of distinct A's the solver worked with (J).
     """
 
     X: np.ndarray
@@ -106,6 +140,8 @@ class InterlatentResult:
     method: str
     seconds: float
     gap: float = math.nan
+    cg_iterations: int = 0
+    groups: int = 0
 
 
 # --------------------------------------------------------------------------------------
@@ -158,23 +194,28 @@ def interlatent_problem(
     return A, Ys @ C, D
 
 
-def interlatent_objective(X: np.ndarray, A: np.ndarray, B: np.ndarray, D: np.ndarray) -> float:
+def interlatent_objective(
+    X: np.ndarray, A: np.ndarray, B: np.ndarray, D: np.ndarray,
+    target: np.ndarray | None = None,
+) -> float:
     """Evaluate (12): ``sum_p ||A_p X B_p - D_p||_{2,1}``.
 
     Parameters
     ----------
     X : ndarray, shape (L_l, L_k)
-    A : ndarray, shape (P, K, L_l)
+    A : ndarray, shape (P, K, L_l), or (J, K, L_l) with ``target``
     B : ndarray, shape (P, L_k, m)
     D : ndarray, shape (P, K, m)
+    target : array of int, shape (P,), optional
+        Pair p uses ``A[target[p]]`` (see :func:`interlatent_map`).
 
     Returns
     -------
     float
     """
-    A, B, D = _check_problem(A, B, D)
-    X = _check_x(X, A.shape[2], B.shape[1], "X")
-    return float(_col_norms(A @ (X @ B) - D).sum())
+    Au, t, B, D = _check_grouped(A, B, D, np.arange(len(B)) if target is None else target)
+    X = _check_x(X, Au.shape[2], B.shape[1], "X")
+    return float(_col_norms((Au @ X)[t] @ B - D).sum())
 
 
 # --------------------------------------------------------------------------------------
@@ -194,13 +235,17 @@ def interlatent_map(
     ridge: float = 1e-12,
     solver: str = "CLARABEL",
     verbose: bool = False,
+    target: np.ndarray | None = None,
+    linear_solver: LinearSolver = "auto",
 ) -> InterlatentResult:
     """Solve problem (12): the initial map between two latent spaces.
 
     Parameters
     ----------
-    A : ndarray, shape (P, K, L_l)
-        ``A_p = Y_{j,l}^+`` for the sampled pairs p = (i in S_k, j in S_l).
+    A : ndarray, shape (P, K, L_l), or (J, K, L_l) with ``target``
+        ``A_p = Y_{j,l}^+`` for the sampled pairs p = (i in S_k, j in S_l).  Stacked
+        (P, ...) A's that are exactly equal (the same target shape j) are detected and
+        grouped automatically.
     B : ndarray, shape (P, L_k, m)
         ``B_p = Y_{i,k} C_ij``.
     D : ndarray, shape (P, K, m)
@@ -208,12 +253,14 @@ def interlatent_map(
     method : {"irls", "cvxpy"}
         Solver (see the module docstring).
     tol : float, optional
-        irls (default 1e-6): stop when the relative change of the objective over the last
-        iteration and the relative duality gap are both below ``tol``.  The dual point is
-        ``G_pc = w_pc r_pc`` (weights of the step, residuals after it), projected onto the
-        dual equality ``sum_p A_p^T G_p B_p^T = 0`` and scaled into the unit balls, so
+        irls (default ``DEFAULT_TOL`` = 1e-6): stop when the relative change of the
+        objective over the last iteration and the certified relative duality gap are both
+        below ``tol``.  The dual points (``G_pc = w_pc r_pc``, weights of the step and
+        residuals after it, or the unit residual directions) are corrected onto the dual
+        equality ``sum_p A_p^T G_p B_p^T = 0`` and scaled into the unit balls, so
         ``(objective - dual) / objective`` bounds the relative suboptimality (reported as
-        ``InterlatentResult.gap``).  cvxpy
+        ``InterlatentResult.gap``; the residual of the correction's linear solve is
+        charged to it to first order).  cvxpy
         (default 1e-9): the solver's gap/feasibility tolerances.
     max_iter : int, optional
         Iteration cap (irls 500, cvxpy: Clarabel 200, SCS 100000).  Reaching it sets
@@ -230,6 +277,15 @@ def interlatent_map(
         cvxpy only: the conic solver.
     verbose : bool
         Log progress at INFO instead of DEBUG (logger ``fmapflow.network``).
+    target : array of int, shape (P,), optional
+        With A of shape (J, K, L_l): pair p uses ``A[target[p]]`` (the distinct target
+        shapes' pseudo-inverses, stored once).  Given explicitly, no automatic grouping is
+        attempted (``target=np.arange(P)`` with stacked A turns it off).
+    linear_solver : {"auto", "cholesky", "cg"}
+        irls: how each weighted least-squares step (and the dual projection of the
+        certificate) is solved -- Cholesky of the dense (L_l L_k)^2 normal matrix, or
+        matrix-free PCG on X (see the module docstring).  "auto": "cg" when
+        ``L_l L_k > 400``.  Ignored by cvxpy.
 
     Returns
     -------
@@ -242,8 +298,13 @@ def interlatent_map(
     SolverError
         The conic solver failed (cvxpy).
     """
-    A, B, D = _check_problem(A, B, D)
-    Ll, Lk = A.shape[2], B.shape[1]
+    Au, t, B, D = _check_grouped(A, B, D, target)
+    Ll, Lk = Au.shape[2], B.shape[1]
+    if linear_solver not in ("auto", "cholesky", "cg"):
+        raise InputError(
+            f"unknown linear_solver {linear_solver!r}: use 'auto', 'cholesky' or 'cg'"
+        )
+    mode = linear_solver if linear_solver != "auto" else ("cg" if Ll * Lk > 400 else "cholesky")
     if x0 is not None:
         x0 = _check_x(x0, Ll, Lk, "x0")
     if not (ridge >= 0 and math.isfinite(ridge)):
@@ -254,29 +315,31 @@ def interlatent_map(
         raise InputError(f"max_iter must be a positive integer, got {max_iter}")
     level = logging.INFO if verbose else logging.DEBUG
     t0 = time.perf_counter()
+    nrm = _Normal(Au, t, B, D)
+    cg_iters = 0
     if method == "irls":
-        X, iters, conv, gap = _solve_irls(
-            A, B, D, tol=1e-6 if tol is None else float(tol), max_iter=max_iter or 500,
-            x0=x0, ridge=ridge, level=level,
+        X, iters, conv, gap, cg_iters = _solve_irls(
+            nrm, tol=DEFAULT_TOL if tol is None else float(tol), max_iter=max_iter or 500,
+            x0=x0, ridge=ridge, level=level, mode=mode,
         )
     elif method == "cvxpy":
         X, iters, conv = _solve_cvxpy(
-            A, B, D, tol=1e-9 if tol is None else float(tol), max_iter=max_iter,
+            Au[t], B, D, tol=1e-9 if tol is None else float(tol), max_iter=max_iter,
             solver=solver, level=level,
         )
         gap = math.nan
     else:
         raise InputError(f"unknown method {method!r}: use 'irls' or 'cvxpy'")
-    obj = float(_col_norms(A @ (X @ B) - D).sum())
+    obj = float(_col_norms(nrm.residual(X)).sum())
     seconds = time.perf_counter() - t0
     log.log(
-        level, "interlatent_map[%s]: P=%d L=%dx%d m=%d -> objective %.10g in %d iterations, "
-        "%.3f s (converged=%s)", method, A.shape[0], Ll, Lk, B.shape[2], obj, iters,
-        seconds, conv,
+        level, "interlatent_map[%s]: P=%d (J=%d distinct A) L=%dx%d m=%d -> objective %.10g "
+        "in %d iterations (%d CG), %.3f s (converged=%s)", method, B.shape[0], Au.shape[0],
+        Ll, Lk, B.shape[2], obj, iters, cg_iters, seconds, conv,
     )
     return InterlatentResult(
         X=X, objective=obj, iterations=iters, converged=conv, method=method,
-        seconds=seconds, gap=gap,
+        seconds=seconds, gap=gap, cg_iterations=cg_iters, groups=int(Au.shape[0]),
     )
 
 
@@ -315,6 +378,45 @@ def _check_problem(A, B, D) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             f"B {B.shape} (P, L_k, m), got {D.shape}"
         )
     return A, B, D
+
+
+def _check_grouped(A, B, D, target) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Validate (A, B, D[, target]) -> distinct A's (J, K, L_l), target (P,), B, D."""
+    if target is None:
+        A, B, D = _check_problem(A, B, D)
+        Au, t = _group_rows(A)
+        return Au, t, B, D
+    Au = _as_stack(A, "A")
+    B = _as_stack(B, "B")
+    D = _as_stack(D, "D")
+    P = B.shape[0]
+    t_raw = np.asarray(target)
+    if t_raw.shape != (P,) or not np.issubdtype(t_raw.dtype, np.integer):
+        raise InputError(
+            f"target must be an integer array of shape (P,) = ({P},), got "
+            f"{t_raw.dtype} {t_raw.shape}"
+        )
+    t = t_raw.astype(np.intp)
+    if (t < 0).any() or (t >= Au.shape[0]).any():
+        raise InputError(f"target entries must lie in [0, {Au.shape[0]}) (the rows of A)")
+    _check_problem(Au[t], B, D)
+    return Au, t, B, D
+
+
+def _group_rows(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exactly equal A_p's -> distinct A's (J, K, L_l) and the index (P,) of each."""
+    P = A.shape[0]
+    first: dict[bytes, int] = {}
+    t = np.empty(P, dtype=np.intp)
+    keep = []
+    for p in range(P):
+        key = np.ascontiguousarray(A[p]).tobytes()
+        j = first.get(key)
+        if j is None:
+            j = first[key] = len(keep)
+            keep.append(p)
+        t[p] = j
+    return (A if len(keep) == P else A[keep]), t
 
 
 def _check_x(X, Ll: int, Lk: int, name: str) -> np.ndarray:
@@ -359,15 +461,31 @@ class _Normal:
         self.trG = np.trace(self.G, axis1=1, axis2=2)
         self.AtD = Au.transpose(0, 2, 1)[t] @ D  # (P, L_l, m)
         self.BT = np.ascontiguousarray(B.transpose(0, 2, 1))
+        self.BTflat = self.BT.reshape(-1, self.Lk)  # (P m, L_k)
+        self.Auflat = Au.reshape(-1, self.Ll)  # (J K, L_l)
         self.ind = np.zeros((self.J, self.P))
         self.ind[t, np.arange(self.P)] = 1.0
+        # B concatenated group by group, (L_k, P m), for one syrk per M_j.
+        self.perm = np.argsort(t, kind="stable")
+        self.Bcat = np.ascontiguousarray(B[self.perm].transpose(1, 0, 2).reshape(self.Lk, -1))
+        m = B.shape[2]
+        ends = np.cumsum(np.bincount(t, minlength=self.J)) * m
+        self.spans = list(zip(np.r_[0, ends[:-1]].tolist(), ends.tolist(), strict=True))
+        self.AtDcat = np.ascontiguousarray(
+            self.AtD[self.perm].transpose(1, 0, 2).reshape(self.Ll, -1)
+        )
+        self._prec_G: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     # -- the weighted system -----------------------------------------------------------
     def terms(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``M_j`` (J, L_k, L_k) and rhs ``sum_p A_p^T D_p W_p B_p^T`` (L_l, L_k)."""
-        Mp = ((self.B * w[:, None, :]) @ self.BT).reshape(self.P, -1)
-        Mj = (self.ind @ Mp).reshape(self.J, self.Lk, self.Lk)
-        rhs = np.einsum("pam,pbm->ab", self.AtD * w[:, None, :], self.B)
+        sw = np.sqrt(w[self.perm].ravel())
+        Bs = self.Bcat * sw
+        Mj = np.empty((self.J, self.Lk, self.Lk))
+        for j, (a, b) in enumerate(self.spans):
+            Bj = Bs[:, a:b]
+            Mj[j] = Bj @ Bj.T
+        rhs = (self.AtDcat * sw) @ Bs.T
         return Mj, rhs
 
     def ridge_delta(self, Mj: np.ndarray, ridge: float) -> float:
@@ -403,18 +521,27 @@ class _Normal:
 
         ``H = sum_j vec(G_j) vec(M_j)^T`` after the Van Loan-Pitsianis rearrangement, a
         rank-J matrix; ``G* = sum a_j G_j``, ``M* = sum b_j M_j`` is its best rank-1
-        approximation (alternating least squares on the J x J Gram matrices).  One term
-        (J = 1) is solved exactly; ``G* X M* + delta X = R`` costs two eigendecompositions.
+        approximation (alternating least squares on the J x J Gram matrices), computed at
+        the first call; later calls keep G* (and its eigendecomposition) and update
+        ``M* = sum_j b_j M_j`` with the same b (the best M* for that G*).  One term
+        (J = 1) is solved exactly; ``G* X M* + delta X = R`` costs one L_k x L_k
+        eigendecomposition per system.
         """
         J = self.J
-        Mflat = Mj.reshape(J, -1)
-        Mgram = Mflat @ Mflat.T
-        a = np.ones(J)
-        b = np.ones(J)
-        for _ in range(4 if J > 1 else 1):
+        if self._prec_G is not None:
+            b, lam, Q = self._prec_G
+        else:
+            Mflat = Mj.reshape(J, -1)
+            Mgram = Mflat @ Mflat.T
+            a = np.ones(J)
+            b = np.ones(J)
+            for _ in range(4 if J > 1 else 1):
+                b = self.Ggram @ a / max(float(a @ self.Ggram @ a), np.finfo(float).tiny)
+                a = Mgram @ b / max(float(b @ Mgram @ b), np.finfo(float).tiny)
+            lam, Q = np.linalg.eigh(np.tensordot(a, self.G, 1))
+            # with G* fixed, the best M* for it is sum_j b_j M_j, b = Ggram a / a'Ggram a
             b = self.Ggram @ a / max(float(a @ self.Ggram @ a), np.finfo(float).tiny)
-            a = Mgram @ b / max(float(b @ Mgram @ b), np.finfo(float).tiny)
-        lam, Q = np.linalg.eigh(np.tensordot(a, self.G, 1))
+            self._prec_G = (b, lam, Q)
         sig, S = np.linalg.eigh(np.tensordot(b, Mj, 1))
         den = np.outer(np.maximum(lam, 0.0), np.maximum(sig, 0.0)) + delta
         den = np.maximum(den, 1e-14 * max(float(den.max()), np.finfo(float).tiny))
@@ -436,7 +563,7 @@ class _Normal:
     def adjoint(self, Gd: np.ndarray) -> np.ndarray:
         """``sum_p A_p^T Gd_p B_p^T`` (L_l, L_k)."""
         F = (self.ind @ (Gd @ self.BT).reshape(self.P, -1)).reshape(self.J, -1, self.Lk)
-        return np.einsum("jka,jkb->ab", self.Au, F)
+        return self.Auflat.T @ F.reshape(-1, self.Lk)
 
 
 def _pcg(op, b: np.ndarray, x: np.ndarray, prec, tol: float, stats: dict) -> np.ndarray:
@@ -506,7 +633,7 @@ def _solve_irls(
     mode: str,
     eps_decay: float = 0.1,
     eps_min_rel: float = 1e-12,
-    cg_tol: float = 1e-10,
+    cg_tol: float = 1e-13,
 ) -> tuple[np.ndarray, int, bool, float, int]:
     """IRLS with eps continuation and a duality-gap stop (see :func:`interlatent_map`).
 
@@ -549,6 +676,10 @@ def _solve_irls(
     converged = False
     stalled = 0
     best = math.inf
+    # Certify once the relative objective change is below ``trigger``; the (costlier)
+    # tangent certificate once it is below ``tangent_trigger`` (it is typically ~30 times
+    # the change, measured on real inter-latent problems).
+    trigger, tangent_trigger = tol, tol / 20.0
     it = 0
     for it in range(1, max_iter + 1):
         w = 1.0 / np.maximum(r, eps)
@@ -564,29 +695,38 @@ def _solve_irls(
             # Exact fit (consistent data): optimal, the relative gap is meaningless.
             converged, gap = True, 0.0
             break
-        # Cheap gap: G = W R is dual feasible up to the ridge term and the solve residual.
+        # Cheap gap (a trigger only): G = W R is dual feasible up to the ridge term and
+        # the solve residual, which are ignored here.
         G = R * w[:, None, :]
-        gap = _gap(nrm, f, G, X)
+        gap = _gap(nrm, f, G, None)
         if it == 1 or it % 10 == 0:
             log.log(
                 level, "irls it %3d: objective %.12g gap %.2e change %.2e eps %.2e",
                 it, f, gap, change, eps,
             )
-        if (gap <= tol or eps <= eps_min) and change <= tol:
-            # Certified gap (module docstring): the better of two feasible dual points.
+        if change <= trigger:
+            # Certified gaps (module docstring), cheapest first; each is a valid bound.
             gap = _certified_gap(nrm, f, G, X, np.ones((P, m), dtype=bool), ridge, mode, stats)
             if gap > tol:
                 gap = min(
                     gap,
                     _certified_gap(nrm, f, G, X, live & (r <= eps), ridge, mode, stats),
                 )
+            stuck = eps <= eps_min and stalled >= 2  # before giving up, try it anyway
+            if gap > tol and (change <= tangent_trigger or stuck):
+                free = ~live | (r <= max(eps, 1e-8 * dscale))
+                tgap = _tangent_gap(nrm, f, R, r, X, free, ridge, stats)
+                gap = min(gap, tgap)
+                # It shrinks like the objective change: retry once that has fallen by
+                # tgap / tol.
+                tangent_trigger = change * tol / max(tgap, tol)
             if gap <= tol:
                 converged = True
                 break
             # Stalled: at the eps floor without halving the certified gap.
             stalled = stalled + 1 if (eps <= eps_min and gap > 0.5 * best) else 0
             best = min(best, gap)
-            if stalled >= 3:
+            if stalled >= 3 and stuck:
                 break
         eps = max(eps * eps_decay, eps_min)
     if not converged:
@@ -597,19 +737,20 @@ def _solve_irls(
     return X, it, converged, gap, stats.get("cg", 0)
 
 
-def _gap(nrm: _Normal, f: float, G: np.ndarray, X: np.ndarray) -> float:
+def _gap(nrm: _Normal, f: float, G: np.ndarray, X: np.ndarray | None) -> float:
     """Relative duality gap of (12) at primal value f for the dual direction G.
 
     The dual of (12) is ``max -<G, D>`` over ``||g_pc|| <= 1`` and
-    ``E(G) = sum_p A_p^T G_p B_p^T = 0``; G is scaled into the balls here.  A residual
-    E != 0 (round-off, solve tolerance) enters the Lagrangian bound
-    ``f(X*) >= -<G, D> + <E, X*>`` as ``-||E||_F ||X||_F`` (X* ~ X to first order).
+    ``E(G) = sum_p A_p^T G_p B_p^T = 0``; G is scaled into the balls here.  Given X, a
+    residual E != 0 (round-off, solve tolerance) enters the Lagrangian bound
+    ``f(X*) >= -<G, D> + <E, X*>`` as ``-||E||_F ||X||_F`` (X* ~ X to first order);
+    ``X=None`` ignores it.
     """
     s = max(1.0, float(_col_norms(G).max()))
-    E = nrm.adjoint(G)
-    dual = (-float(np.einsum("pkm,pkm->", G, nrm.D))
-            - float(np.linalg.norm(E)) * float(np.linalg.norm(X))) / s
-    return max(f - dual, 0.0) / max(f, np.finfo(float).tiny)
+    dual = -float(np.einsum("pkm,pkm->", G, nrm.D))
+    if X is not None:
+        dual -= float(np.linalg.norm(nrm.adjoint(G))) * float(np.linalg.norm(X))
+    return max(f - dual / s, 0.0) / max(f, np.finfo(float).tiny)
 
 
 def _certified_gap(
@@ -639,6 +780,45 @@ def _certified_gap(
     Lam = nrm.solve(Mj, S, delta, np.zeros_like(S), mode, 1e-15, stats)
     Gm -= nrm.apply_A(Lam) * mask[:, None, :]
     return _gap(nrm, f, Gm, X)
+
+
+def _tangent_gap(
+    nrm: _Normal, f: float, R: np.ndarray, r: np.ndarray, X: np.ndarray, free: np.ndarray,
+    ridge: float, stats: dict, cg_tol: float = 1e-11,
+) -> float:
+    """Relative gap of the dual point ``u_pc = r_pc / ||r_pc||`` corrected in the tangent
+    spaces of the unit spheres.
+
+    The columns not in ``free`` start at their unit residual directions ``u_pc`` (the
+    subgradient of (12) at X), the ``free`` ones (residual ~ 0, dual anywhere in the ball)
+    at 0.  The correction ``g_pc = u_pc - P_pc (A_p Lam B_p)_c`` with
+    ``P_pc = I - u_pc u_pc^T`` (identity on free columns) makes
+    ``sum_p A_p^T G_p B_p^T = 0``: Lam solves the Newton-type system
+    ``sum_p A_p^T P_p(A_p Lam B_p) B_p^T = sum_p A_p^T U_p B_p^T`` by PCG (operator: the
+    unit-weight Kronecker sum minus a term of rank one per column, through two
+    (L, P m) products).  As the correction is orthogonal to u_pc,
+    ``||g_pc||^2 = 1 + ||delta_pc||^2``: scaling into the balls costs only
+    O(||delta||^2), so this gap is of the order of the (quadratic) suboptimality instead
+    of the (linear) stationarity residual of :func:`_certified_gap`.
+    """
+    keep = ~free
+    U = np.where(keep[:, None, :], R / np.where(keep, r, 1.0)[:, None, :], 0.0)
+    # A_p^T U_p in the grouped column order of nrm.Bcat, (L_l, P m).
+    Ut = (nrm.Au.transpose(0, 2, 1)[nrm.t] @ U)[nrm.perm]
+    Ut = np.ascontiguousarray(Ut.transpose(1, 0, 2).reshape(nrm.Ll, -1))
+    Bcat, BcatT = nrm.Bcat, nrm.Bcat.T
+    Mj, _ = nrm.terms(np.ones_like(r))
+    delta = nrm.ridge_delta(Mj, ridge)
+
+    def op(V: np.ndarray) -> np.ndarray:
+        sc = np.einsum("ac,ac->c", Ut, V @ Bcat)
+        return nrm.apply(V, Mj, delta) - (Ut * sc) @ BcatT
+
+    E = nrm.adjoint(U)
+    Lam = _pcg(op, E, np.zeros_like(E), nrm.preconditioner(Mj, delta), cg_tol, stats)
+    Y = nrm.apply_A(Lam)
+    G = U - (Y - U * np.einsum("pkm,pkm->pm", U, Y)[:, None, :])
+    return _gap(nrm, f, G, X)
 
 
 # --------------------------------------------------------------------------------------

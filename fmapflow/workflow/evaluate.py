@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ..evaluation.metrics import kim_curve
 from ..geometry import load_shape
 from ..maps.correspondence import least_squares_map
 from ..maps.pointmap import fmap_to_pointmap
@@ -21,7 +22,9 @@ from .access import _locate, _vertex_ids, open_network
 from .store import RunStore, level_path
 from .tasks import _pair_cd, stored_basis
 
-__all__ = ["score_generated"]
+__all__ = ["CURVE_THRESHOLDS", "score_generated"]
+
+CURVE_THRESHOLDS = np.linspace(0.0, 0.25, 26)
 
 
 def score_generated(
@@ -51,7 +54,8 @@ def score_generated(
     Returns
     -------
     dict
-        Per category and method: ``within_0.05``, ``within_0.10``, ``median``, ``pairs``.
+        Per category and method: ``within_0.05``, ``within_0.10``, ``median``, ``pairs``,
+        ``points`` and ``curve`` (fraction within each of :data:`CURVE_THRESHOLDS`).
     """
     from ..maps.initial import match_samples, prepare_matching
     from ..synth.chairs import true_correspondence
@@ -125,6 +129,7 @@ def score_generated(
                 continue
             e = np.concatenate(e)
             out[cat][name] = {
+                "curve": [float(x) for x in kim_curve(e, CURVE_THRESHOLDS)],
                 "within_0.05": float(np.mean(e <= 0.05)),
                 "within_0.10": float(np.mean(e <= 0.10)),
                 "median": float(np.median(e)),

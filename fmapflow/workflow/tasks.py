@@ -45,6 +45,24 @@ log = get_logger("fmapflow.workflow.tasks")
 
 # A spectral matcher wants more eigenpairs than the network's functional space.
 SPECTRAL_BASIS = 100
+# Accuracy of the inter-latent problems (12): an initialization, but still certified to
+# be within this relative gap of the optimum (the CVXPY check of the tests is 1e-4).
+INTERLATENT_TOL = 1e-4
+
+
+def _contract(X: np.ndarray) -> np.ndarray:
+    """Clip the singular values of an inter-latent map at 1.
+
+    Latent bases are (softly) orthonormal, so a map between latent spaces is at most an
+    isometry.  Directions of a source latent space that none of the sampled shape pairs
+    excites are undetermined in (12) (the latent dimension exceeds K, so each shape sees
+    only a K-dimensional slice) and come out with arbitrary gains (up to ~9 measured),
+    which then dominate sigma_max in (9) at the next level and cut real latent functions.
+    """
+    U, s, Vt = np.linalg.svd(X, full_matrices=False)
+    return (U * np.minimum(s, 1.0)) @ Vt
+
+
 # Relative singular-value cut of the composed pseudo-inverses (extract_latent's rank_tol).
 PINV_RCOND = 1e-2
 
@@ -79,7 +97,7 @@ def scan_batch(items: list[tuple[str, str]], config: dict) -> list[dict[str, Any
     for sid, path in items:
         try:
             s = load_shape(path, shape_id=sid)
-            d2 = d2_descriptor(s, seed=cfg.seed)
+            d2 = d2_descriptor(s, n_pairs=cfg.d2_pairs, seed=cfg.seed)
             out.append({
                 "id": sid, "ok": True, "d2": d2.tolist(), "n_vertices": s.n_vertices,
                 "manifold": bool(s.is_manifold_mesh and s.n_components == 1),
@@ -138,11 +156,16 @@ def _pair_cd(basis_i, basis_j, src: np.ndarray, dst: np.ndarray):
 
 
 # -- stage 1: level-1 groups of shapes --------------------------------------------------
-def _group_pairs(n: int) -> np.ndarray:
-    """All ordered pairs of a group (the paper's single-level setting)."""
-    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-    keep = i != j
-    return np.stack([i[keep], j[keep]], axis=1)
+def _group_pairs(n: int, descriptors: np.ndarray | None = None, k: int = 0) -> np.ndarray:
+    """Ordered pairs of a group: all of them (the paper's single-level setting), or both
+    directions of a connected D2 kNN graph when ``k > 0``."""
+    if k <= 0 or n <= k + 1 or descriptors is None:
+        i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+        keep = i != j
+        return np.stack([i[keep], j[keep]], axis=1)
+    from ..network.grouping import latent_graph
+
+    return latent_graph(descriptors, graph="knn", k=k)
 
 
 def _match(shapes, samples, pairs, matcher: str, bases_big, seed: int) -> np.ndarray:
@@ -204,7 +227,8 @@ def solve_shape_group(
         Yp = np.eye(K)[None]
         stats: dict[str, Any] = {"pairs": 0}
     else:
-        pairs = _group_pairs(n)
+        d2 = store.root["shapes/d2"].oindex[np.asarray(kept)] if cfg.pair_knn else None
+        pairs = _group_pairs(n, d2, cfg.pair_knn)
         t1 = time.perf_counter()
         matches = _match(shapes, samples, pairs, cfg.matcher, bases_big, cfg.seed)
         t_match = time.perf_counter() - t1
@@ -226,6 +250,7 @@ def solve_shape_group(
             "pairs": int(len(pairs)), "dropped": float(np.mean(np.asarray(matches) < 0)),
             "match_seconds": t_match, "recovery_seconds": t3 - t2,
             "recovery_iterations": int(rec.iterations), "extraction_seconds": t4 - t3,
+            "extraction_iterations": int(lat.iterations),
         }
     # Representatives: the shapes of this group that the inter-latent problems (12) of the
     # levels above sample their shape pairs from; their cleaned meshes are kept so those
@@ -440,9 +465,9 @@ def interlatent_task(
             A.append(dst_Yp[b])            # (K, L_nb)
             B.append(src_Y[a] @ C)          # (L_member, m)
             Dm.append(D)
-        res = interlatent_map(np.stack(A), np.stack(B), np.stack(Dm))
+        res = interlatent_map(np.stack(A), np.stack(B), np.stack(Dm), tol=INTERLATENT_TOL)
         X = np.zeros((Lmax, Lmax))
-        X[: res.X.shape[0], : res.X.shape[1]] = res.X
+        X[: res.X.shape[0], : res.X.shape[1]] = _contract(res.X)
         X_out.append(X)
         edges.append((member, nb))
         stats.append({"neighbor": nb, "objective": res.objective,

@@ -1,0 +1,146 @@
+"""Benchmark: the multi-level workflow on generated chairs (issue: the 8401-chair run).
+
+Generates ``--count`` chairs (outside the repository; generation is set-up and timed
+apart), runs ``fmapflow run`` on an embedded LocalCluster with ``--workers`` workers into a
+fresh store, and reports
+
+* total wall time and per stage (when each stage's last task finished, and the task time
+  summed over its tasks),
+* peak resident memory of every worker process (``getrusage`` in the worker) and of the
+  driver,
+* store size on disk,
+* map accuracy against the generator's ground truth on random pairs within and across
+  level-1 groups, next to the pairwise initial maps of the same pairs (the baseline from
+  the same run),
+
+and writes them as JSON.  ``--speedup`` runs the same collection with 1 and with
+``--workers`` workers (two fresh stores) and reports the ratio.
+
+Examples::
+
+    .venv/bin/python benchmarks/bench_multilevel.py --count 8401 --workers 2
+    .venv/bin/python benchmarks/bench_multilevel.py --count 1000 --workers 2 --speedup
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import resource  # noqa: E402
+import shutil  # noqa: E402
+import subprocess  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from fmapflow.config import Config  # noqa: E402
+from fmapflow.log import configure  # noqa: E402
+from fmapflow.synth.collection import write_collection  # noqa: E402
+from fmapflow.workflow.evaluate import score_generated  # noqa: E402
+from fmapflow.workflow.run import connect, run_collection  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results"
+
+
+def _peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _du_mib(path: Path) -> float:
+    out = subprocess.run(["du", "-sk", str(path)], capture_output=True, text=True, check=True)
+    return int(out.stdout.split()[0]) / 1024.0
+
+
+def one_run(shapes: Path, store: Path, workers: int, cfg: Config, memory_limit: str) -> dict:
+    if store.exists():
+        shutil.rmtree(store)
+    t0 = time.perf_counter()
+    with connect(workers=workers, memory_limit=memory_limit, dashboard=None) as client:
+        summary = run_collection(shapes, store, config=cfg, client=client)
+        rss = client.run(_peak_rss_mib)
+    wall = time.perf_counter() - t0
+    return {
+        "workers": workers,
+        "wall_seconds": wall,
+        "run_seconds": summary["seconds"],
+        "stage_finished_at": summary["stage_finished_at"],
+        "stage_task_seconds": summary["stage_task_seconds"],
+        "stages": summary["stages"],
+        "levels": summary["levels"],
+        "latent_dim": summary["latent_dim"],
+        "n_shapes": summary["n_shapes"],
+        "set_aside": len(summary["set_aside"]),
+        "worker_peak_rss_mib": sorted(rss.values()),
+        "store_mib": _du_mib(store),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--count", type=int, default=8401)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--group-size", type=int, default=30)
+    ap.add_argument("--levels", type=int, default=None)
+    ap.add_argument("--pair-knn", type=int, default=10,
+                    help="level-1 pair graph (default 10; 0 = all ordered pairs)")
+    ap.add_argument("--latent-knn", type=int, default=10)
+    ap.add_argument("--memory-limit", default="2GiB", help="per worker (default 2GiB)")
+    ap.add_argument("--work", default="/tmp/fmapflow-bench", help="collections and stores")
+    ap.add_argument("--speedup", action="store_true", help="also run with 1 worker")
+    ap.add_argument("--eval-pairs", type=int, default=100)
+    ap.add_argument("--out", default=None, help="JSON (default results/multilevel_<N>.json)")
+    args = ap.parse_args()
+    configure(0)
+    work = Path(args.work)
+    coll = work / f"chairs-{args.count}"
+    t0 = time.perf_counter()
+    write_collection(coll, family="chairs", count=args.count, seed=0)
+    gen = time.perf_counter() - t0
+    print(f"collection of {args.count} chairs ready in {gen:.1f} s", flush=True)
+    cfg = Config(group_size=args.group_size, levels=args.levels, pair_knn=args.pair_knn,
+                 latent_knn=args.latent_knn)
+    runs = []
+    counts = [1, args.workers] if args.speedup else [args.workers]
+    for w in counts:
+        store = work / f"run-{args.count}-w{w}.zarr"
+        r = one_run(coll / "shapes", store, w, cfg, args.memory_limit)
+        print(json.dumps(r, indent=1), flush=True)
+        runs.append(r)
+    best = work / f"run-{args.count}-w{args.workers}.zarr"
+    t1 = time.perf_counter()
+    acc = score_generated(best, coll / "truth", n_pairs=args.eval_pairs, seed=1)
+    for cat in acc.values():
+        for v in cat.values():
+            v.pop("curve", None)
+    result = {
+        "benchmark": "multilevel",
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
+                    "note": "2-core shared box; OPENBLAS/OMP threads = 1"},
+        "count": args.count,
+        "config": {"group_size": args.group_size, "levels": args.levels,
+                   "pair_knn": args.pair_knn, "latent_knn": args.latent_knn,
+                   "memory_limit": args.memory_limit},
+        "generate_seconds": gen,
+        "runs": runs,
+        "accuracy": acc,
+        "score_seconds": time.perf_counter() - t1,
+        "driver_peak_rss_mib": _peak_rss_mib(),
+    }
+    if args.speedup:
+        result["speedup"] = runs[0]["wall_seconds"] / runs[1]["wall_seconds"]
+        print(f"speed-up 1 -> {args.workers} workers: {result['speedup']:.2f}x")
+    out = Path(args.out) if args.out else RESULTS / f"multilevel_{args.count}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1))
+    print(json.dumps(result["accuracy"], indent=1))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
