@@ -5,7 +5,8 @@ Large Shape Collections* (ACM TOG 33(4)).  Layers, each importing only from thos
 
 ``fmapflow.geometry``  meshes, bases (paper 2.1), samples, D2
 ``fmapflow.maps``      functional correspondences, pairwise initial maps, point maps
-``fmapflow.network``   recovery (7), latent bases (8)-(9), :class:`MapNetwork`
+``fmapflow.network``   recovery (7), latent bases (8)-(9), (12), grouping, :class:`MapNetwork`
+``fmapflow.workflow``  the Zarr run store, the Dask driver (multi-level, resumable), access
 ``fmapflow.synth`` / ``fmapflow.evaluation``  generated collections, metrics, loaders
 """
 
@@ -20,6 +21,7 @@ from .network import (
     recover_maps,
     solve_network,
 )
+from .workflow import open_network, run_collection, run_status, transfer_vertices
 
 __version__ = "0.1.0"
 
@@ -40,6 +42,10 @@ __all__ = [
     "load_collection",
     "load_correspondences",
     "load_shape",
+    "open_network",
     "recover_maps",
+    "run_collection",
+    "run_status",
     "solve_network",
+    "transfer_vertices",
 ]
