@@ -53,9 +53,10 @@ Two solvers share one entry point, :func:`interlatent_map`:
     multi-level run (P = 60, K = 30, L = 30-36, 8 targets): the original code took
     1.0-2.7 s and 15-18 iterations (two of six stalled at gap ~5e-5), this one
     0.05-0.12 s and 6-10 iterations, all certified at tol = 1e-6; the run-structured
-    planted benchmark at L = 40 (benchmarks/bench_interlatent.py): ~15-25x faster than
-    the dense path in the same run.  Slowly converging cases (no column fits exactly,
-    tight tol) need ~25 iterations for tol = 1e-9.
+    planted benchmark at L = 40 (benchmarks/bench_interlatent.py): 0.04-0.08 s, against
+    ~1 s for the dense path in the same run (12x noisy, 23x noise-free).  Slowly
+    converging cases (no column fits exactly, tight tol) need ~25 iterations for
+    tol = 1e-9.
 ``"cvxpy"``
     The reference: (12) in CVXPY with auxiliary variables ``U_p = A_p X`` or
     ``Z_p = X B_p`` (whichever is smaller), so that each second-order cone touches L_k or
