@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import logging
 
-__all__ = ["get_logger", "configure"]
+__all__ = ["get_logger", "configure", "quiet_dask"]
+
+_DASK_LEVEL = [logging.WARNING]
 
 
 def get_logger(name: str) -> logging.Logger:
@@ -26,5 +28,11 @@ def configure(verbosity: int = 0) -> None:
     logging.getLogger("fmapflow").setLevel(level)
     # Dask's own INFO chatter (workers joining, comms closing) buries progress lines;
     # -vv shows it.
+    _DASK_LEVEL[0] = logging.DEBUG if verbosity > 1 else logging.WARNING
+    quiet_dask()
+
+
+def quiet_dask() -> None:
+    """Re-apply the Dask log level (importing distributed resets its loggers)."""
     for name in ("distributed", "bokeh", "tornado"):
-        logging.getLogger(name).setLevel(logging.DEBUG if verbosity > 1 else logging.WARNING)
+        logging.getLogger(name).setLevel(_DASK_LEVEL[0])

@@ -178,3 +178,105 @@ def test_input_errors():
         interlatent_problem(Yp, Ys[:, :, :-1], C, D)
     with pytest.raises(InputError, match="X must be"):
         interlatent_objective(Xbar.T, A, B, D)
+
+
+# -- shared target shapes: grouped A's and the matrix-free (CG) solver --------------------
+
+
+def structured(*, S=3, T=3, P=None, K=10, L=12, m=15, outliers=0.2, noise=0.0, seed=0):
+    """(12) as in the multi-level run: pairs of S source x T target shapes, A_p = Y_j^+ of
+    the target (one per target shape), latent dimension L > K (Y_j is L x K)."""
+    rng = np.random.default_rng(seed)
+
+    def latent():
+        Q, _ = np.linalg.qr(rng.standard_normal((L, K)))
+        return Q * rng.uniform(0.5, 2.0, K)  # (L, K), not orthonormal
+
+    Xbar = rng.standard_normal((L, L)) / np.sqrt(L)
+    Yp = np.stack([np.linalg.pinv(latent()) for _ in range(T)])  # (T, K, L)
+    Ys = np.stack([latent() for _ in range(S)])  # (S, L, K)
+    pairs = np.array([(a, b) for a in range(S) for b in range(T)])
+    if P is not None:
+        pairs = pairs[np.sort(rng.choice(len(pairs), P, replace=False))]
+    src, tgt = pairs[:, 0], pairs[:, 1]
+    C = rng.standard_normal((len(pairs), K, m))
+    B = Ys[src] @ C
+    D = Yp[tgt] @ Xbar @ B + noise * rng.standard_normal((len(pairs), K, m))
+    bad = rng.random((len(pairs), m)) < outliers
+    D = np.where(bad[:, None, :], rng.standard_normal(D.shape) * np.sqrt(K), D)
+    return Yp, tgt, B, D, Xbar
+
+
+def test_shared_targets_are_grouped_and_target_argument_agrees():
+    Yp, tgt, B, D, _ = structured(noise=0.05, seed=11)
+    A = Yp[tgt]  # stacked, as interlatent_task builds it
+    auto = interlatent_map(A, B, D, tol=1e-9, linear_solver="cg")
+    assert auto.groups == 3 and auto.converged and auto.cg_iterations > 0
+    given = interlatent_map(Yp, B, D, target=tgt, tol=1e-9, linear_solver="cg")
+    assert given.groups == 3
+    np.testing.assert_allclose(given.X, auto.X, atol=1e-9)
+    # target=arange(P) turns the grouping off; the old dense path gives the same optimum.
+    dense = interlatent_map(
+        A, B, D, target=np.arange(len(tgt)), tol=1e-9, linear_solver="cholesky"
+    )
+    assert dense.groups == len(tgt) and dense.converged
+    assert abs(dense.objective - auto.objective) <= 1e-9 * dense.objective
+    np.testing.assert_allclose(dense.X, auto.X, atol=1e-6)
+    assert interlatent_objective(auto.X, Yp, B, D, target=tgt) == pytest.approx(
+        interlatent_objective(auto.X, A, B, D), rel=1e-13
+    )
+
+
+def test_shared_targets_cg_matches_cvxpy():
+    # Noisy data, no column fits exactly: the optimum is a smooth point, certified by the
+    # tangent dual (the default tol) within 1e-4 of the conic optimum.
+    Yp, tgt, B, D, _ = structured(S=2, T=3, P=5, K=8, L=10, m=12, noise=0.05, seed=12)
+    ir = interlatent_map(Yp, B, D, target=tgt, linear_solver="cg")
+    ir9 = interlatent_map(Yp, B, D, target=tgt, linear_solver="cg", tol=1e-9)
+    cv = interlatent_map(Yp[tgt], B, D, method="cvxpy")
+    assert ir.converged and ir9.converged and 0.0 <= ir9.gap <= 1e-9 and ir.gap <= 1e-6
+    assert abs(ir.objective - cv.objective) <= 1e-4 * cv.objective
+    assert abs(ir9.objective - cv.objective) <= 1e-7 * cv.objective
+    for res in (ir, ir9):  # the certificates hold
+        assert res.objective - cv.objective <= res.gap * res.objective + 1e-9 * cv.objective
+    np.testing.assert_allclose(ir9.X, cv.X, atol=1e-4)
+
+
+def test_cg_and_dense_agree_on_planted_problem():
+    Yp, Ys, C, D, Xbar = planted(P=20, Ll=15, Lk=15, outliers=0.2, noise=0.02, seed=13)
+    A, B, D = interlatent_problem(Yp, Ys, C, D)
+    cg = interlatent_map(A, B, D, tol=1e-9, linear_solver="cg")
+    ch = interlatent_map(A, B, D, tol=1e-9, linear_solver="cholesky")
+    assert cg.converged and ch.converged and cg.groups == 20
+    assert abs(cg.objective - ch.objective) <= 1e-9 * ch.objective
+    np.testing.assert_allclose(cg.X, ch.X, atol=1e-6)
+
+
+def test_shared_targets_planted_recovery_at_run_size():
+    # The multi-level run's size: 8 x 8 shapes, P = 60 pairs, K = 30, L = 40, m = 60.
+    Yp, tgt, B, D, Xbar = structured(S=8, T=8, P=60, K=30, L=40, m=60, outliers=0.2, seed=14)
+    res = interlatent_map(Yp[tgt], B, D, tol=1e-9)  # auto: grouped, CG
+    assert res.groups == 8 and res.cg_iterations > 0
+    assert res.converged and 0.0 <= res.gap <= 1e-9
+    assert np.abs(res.X - Xbar).max() < 1e-7
+
+
+def test_shared_targets_noisy_run_size_converges_quickly():
+    Yp, tgt, B, D, Xbar = structured(
+        S=8, T=8, P=60, K=30, L=40, m=60, outliers=0.2, noise=0.01, seed=15
+    )
+    res = interlatent_map(Yp[tgt], B, D)
+    assert res.converged and res.gap <= 1e-6 and res.iterations <= 15
+    assert np.abs(res.X - Xbar).max() < 0.05
+
+
+def test_target_and_linear_solver_errors():
+    Yp, tgt, B, D, _ = structured(seed=16)
+    with pytest.raises(InputError, match="target must be an integer array"):
+        interlatent_map(Yp, B, D, target=tgt[:-1])
+    with pytest.raises(InputError, match="target must be an integer array"):
+        interlatent_map(Yp, B, D, target=tgt.astype(float))
+    with pytest.raises(InputError, match="target entries"):
+        interlatent_map(Yp, B, D, target=tgt + 1)
+    with pytest.raises(InputError, match="unknown linear_solver"):
+        interlatent_map(Yp, B, D, target=tgt, linear_solver="lu")

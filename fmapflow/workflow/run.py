@@ -71,6 +71,9 @@ def connect(
     """
     from distributed import Client, LocalCluster
 
+    from ..log import quiet_dask
+
+    quiet_dask()
     if scheduler and scheduler_file:
         raise InputError("give --scheduler or --scheduler-file, not both")
     if scheduler or scheduler_file:
