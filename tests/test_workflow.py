@@ -28,7 +28,7 @@ from fmapflow.workflow.store import RunStore
 
 distributed = pytest.importorskip("distributed")
 
-CFG = Config(levels=2, group_size=8, basis_size=20, samples=40, interlatent_pairs=16)
+CFG = Config(levels=2, group_size=8, basis_size=20, samples=40, interlatent_pairs=64)
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
@@ -253,7 +253,7 @@ def test_killed_driver_resumes_without_recomputing(cluster, chairs, finished, tm
     cmd = [sys.executable, "-m", "fmapflow.cli", "-q", "run", "--input", str(chairs / "shapes"),
            "--store", str(store), "--scheduler-file", str(sched_file), "--levels", "2",
            "--group-size", "8", "--basis-size", "20", "--samples", "40",
-           "--interlatent-pairs", "16"]
+           "--interlatent-pairs", "64"]
     driver = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)
     _wait_for(lambda: _markers(store) >= 1, timeout=300)
@@ -273,3 +273,37 @@ def test_scheduler_options_are_validated(tmp_path, chairs):
     with pytest.raises((InputError, FmapflowError), match="scheduler file"):
         run_collection(chairs / "shapes", tmp_path / "x.zarr", config=CFG,
                        scheduler_file=str(tmp_path / "missing.json"))
+
+
+def test_hierarchy_is_close_to_the_single_level_solve(finished, client, chairs, tmp_path):
+    """Where both are feasible, two levels give maps about as good as one level."""
+    from fmapflow.geometry import load_shape
+    from fmapflow.synth.chairs import true_correspondence
+    from fmapflow.synth.collection import load_truth
+
+    single = tmp_path / "single.zarr"
+    run_collection(chairs / "shapes", single, config=replace(CFG, levels=1), client=client)
+    ids = RunStore(single).meta["shapes"]["ids"]
+    rng = np.random.default_rng(7)
+    hits = {"single": [], "hierarchy": []}
+    agree = []
+    for _ in range(16):
+        a, b = (ids[k] for k in rng.choice(len(ids), 2, replace=False))
+        mesh = load_shape(chairs / "shapes" / f"{b}.obj")
+        verts = rng.choice(load_shape(chairs / "shapes" / f"{a}.obj").n_vertices, 80,
+                           replace=False)
+        true = true_correspondence(load_truth(chairs / "truth" / f"{a}.npz"),
+                                   load_truth(chairs / "truth" / f"{b}.npz"), vertices=verts)
+        ok = true >= 0
+        imgs = {}
+        for name, store in (("single", single), ("hierarchy", finished[0])):
+            imgs[name] = transfer_vertices(store, a, b, verts[ok])
+            err = np.linalg.norm(mesh.vertices[imgs[name]] - mesh.vertices[true[ok]], axis=1)
+            hits[name].append(err / np.sqrt(mesh.area) <= 0.10)
+        gap = np.linalg.norm(mesh.vertices[imgs["single"]] - mesh.vertices[imgs["hierarchy"]],
+                             axis=1) / np.sqrt(mesh.area)
+        agree.append(gap <= 0.10)
+    acc = {k: float(np.mean(np.concatenate(v))) for k, v in hits.items()}
+    assert acc["single"] > 0.6
+    assert acc["hierarchy"] >= acc["single"] - 0.05, acc
+    assert np.mean(np.concatenate(agree)) > 0.8

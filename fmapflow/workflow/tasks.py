@@ -63,6 +63,10 @@ def _contract(X: np.ndarray) -> np.ndarray:
     return (U * np.minimum(s, 1.0)) @ Vt
 
 
+# Directions of a member's latent space that the upper level maps with less gain than
+# this get a latent function of their own (see keep_member_spaces).
+KEEP_WEAK = 0.5
+
 # Relative singular-value cut of the composed pseudo-inverses (extract_latent's rank_tol).
 PINV_RCOND = 1e-2
 
@@ -484,6 +488,54 @@ def interlatent_task(
     return {"status": "computed", "node": node, **summary}
 
 
+def keep_member_spaces(
+    Y: np.ndarray, dims: np.ndarray, *, weak: float = KEEP_WEAK
+) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Make every member's latent space embed into the group's, keeping what (7) dropped.
+
+    At an upper level the "shapes" are latent spaces of whole groups.  A latent function
+    present in one group only has no off-diagonal data in (7), so the trace norm shrinks
+    it and (9) drops it: the maps *within* that group would then lose it when composed
+    through the top (measured: 0.83 -> 0.79 of points within 0.10 on generated chairs).
+    Such a function is still a latent function of the collection, present on that group's
+    shapes only (the partial-similarity case of the paper), so every direction of member
+    k's space that ``Ybar_k`` maps with gain below ``weak`` gets a latent row of its own,
+    zero on the other members.  Each ``Ybar_k`` then has full column rank and the maps
+    within a group pass through the top unchanged.
+
+    Parameters
+    ----------
+    Y : ndarray, shape (n, L, Kmax)
+        ``Ybar_k`` from (8); member k uses the first ``dims[k]`` columns.
+    dims : ndarray of int, shape (n,)
+
+    Returns
+    -------
+    Y : ndarray, shape (n, L + R, Kmax)
+    Y_pinv : ndarray, shape (n, Kmax, L + R)
+        Pseudo-inverses of the members' blocks.
+    added : list of int
+        Rows added per member (R in total).
+    """
+    n, L, Kmax = Y.shape
+    extra = []
+    for k in range(n):
+        d = int(dims[k])
+        _, s, Vt = np.linalg.svd(Y[k][:, :d], full_matrices=True)
+        gain = np.zeros(d)
+        gain[: s.size] = s
+        extra.append(Vt[gain < weak])
+    R = sum(len(e) for e in extra)
+    out = np.zeros((n, L + R, Kmax))
+    out[:, :L] = Y
+    row = L
+    for k, e in enumerate(extra):
+        out[k, row: row + len(e), : int(dims[k])] = e
+        row += len(e)
+    pinv = np.stack([np.linalg.pinv(y, rcond=PINV_RCOND) for y in out])
+    return out, pinv, [len(e) for e in extra]
+
+
 def solve_latent_group(
     store_path: str, level: int, group: int, config: dict, *deps: Any
 ) -> dict[str, Any]:
@@ -516,7 +568,6 @@ def solve_latent_group(
                 # the latent basis of member a itself (zero beyond its dimension)
                 Cs.append(np.diag((np.arange(Lmax) < dims[a]).astype(float)))
                 Ds.append(X)
-        K = Lmax
         C = np.stack(Cs)
         D = np.stack(Ds)
         corr = PairCorrespondences.from_arrays(
@@ -527,13 +578,10 @@ def solve_latent_group(
         t2 = time.perf_counter()
         lat = extract_latent(rec.X, corr.basis_sizes, sigma_cut=cfg.sigma_cut, mu=cfg.mu)
         t3 = time.perf_counter()
-        L = lat.Y.shape[1]
-        Y = np.zeros((n, L, Lmax))
-        Yp = np.zeros((n, Lmax, L))
-        Y[:, :, :K] = lat.Y
-        Yp[:, :K, :] = lat.Y_pinv
+        Y, Yp, added = keep_member_spaces(lat.Y, dims)
         stats = {"pairs": len(pairs), "recovery_seconds": t2 - t1,
-                 "recovery_iterations": int(rec.iterations), "extraction_seconds": t3 - t2}
+                 "recovery_iterations": int(rec.iterations), "extraction_seconds": t3 - t2,
+                 "shared_latent_dim": int(lat.Y.shape[1]), "kept_member_functions": added}
     summary = {"level": level, "group": group, "n": n, "latent_dim": int(Y.shape[1]),
                "seconds": time.perf_counter() - t0, "worker": _worker_name(), **stats}
     store.write_node(
