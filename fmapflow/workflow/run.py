@@ -291,14 +291,16 @@ def _run(client, st: RunStore, ids, paths, cfg: Config) -> dict[str, Any]:
             for a, b in h.edges[lvl][G]:
                 nbrs.setdefault(a, []).append(b)
             inits = [
+                # after every member of G: the maps are padded to the largest member
                 submit(f"init {lvl + 1}", tasks.interlatent_task, store_path, lvl + 1, G, a,
-                       sorted(nb), cfgd, below[members[a]], *[below[members[b]] for b in nb],
+                       sorted(nb), cfgd, *[below[m] for m in members],
                        key=f"init-{lvl + 1}-{G}-{a}")
                 for a, nb in sorted(nbrs.items())
             ]
             current.append(submit(f"level {lvl + 1}", tasks.solve_latent_group, store_path,
                                   lvl + 1, G, cfgd, *inits, *[below[m] for m in members],
                                   key=f"solve-{lvl + 1}-{G}"))
+
         below = current
     top = below[0]
     n = len(st.meta["shapes"]["ids"])

@@ -151,11 +151,17 @@ def _heat_columns(basis, ids: np.ndarray) -> np.ndarray:
     return np.exp(-t * basis.evals)[:, None] * basis.evecs[ids].T
 
 
-def _pair_cd(basis_i, basis_j, src: np.ndarray, dst: np.ndarray):
+def _pair_cd(basis_i, basis_j, src: np.ndarray, dst: np.ndarray, *, drop: bool = True):
+    """(C, D) of matched samples.  ``dst == -1``: with ``drop`` (the default) the
+    correspondence is left out (zero columns in C and D: the round-trip filter marks
+    *unreliable* matches, which must not become "maps to zero" constraints); without it
+    the point has no counterpart and maps to the zero function."""
     C = _heat_columns(basis_i, src)
     D = np.zeros((basis_j.K, src.size))
     ok = dst >= 0
     D[:, ok] = _heat_columns(basis_j, dst[ok])
+    if drop:
+        C[:, ~ok] = 0.0
     return normalize_correspondences(C, D)
 
 
