@@ -132,7 +132,9 @@ class _Progress:
         if finished or now - self.last >= self.every:
             self.last = now
             parts = [f"{s} {self.done[s]}/{self.totals[s]}" for s in self.totals]
-            log.info("[%6.0f s] %s", now - self.t0, ", ".join(parts))
+            n_done, n_all = sum(self.done.values()), sum(self.totals.values())
+            bar = "#" * round(20 * n_done / n_all) if n_all else ""
+            log.info("[%6.0f s] [%-20s] %s", now - self.t0, bar, ", ".join(parts))
             if finished:
                 log.info("stage %s finished (%d computed, %d already done)", stage,
                          self.done[stage] - self.skipped[stage], self.skipped[stage])
