@@ -1,0 +1,291 @@
+"""Co-segmentation (paper section 5.1): merging score (14), MRF (15)-(17), generated chairs."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from fmapflow.apps.coseg import (
+    _expansion_move,
+    _mincut_pymaxflow,
+    _mincut_scipy,
+    alpha_expansion,
+    brute_force_potts,
+    cosegment,
+    face_adjacency,
+    group_presence,
+    have_pymaxflow,
+    merge_latent_functions,
+    merging_score,
+    potts_energy,
+    shape_subspaces,
+    unary_potentials,
+)
+
+BACKENDS = ["scipy"] + (["pymaxflow"] if have_pymaxflow() else [])
+MINCUT = {"scipy": _mincut_scipy, "pymaxflow": _mincut_pymaxflow}
+
+# --------------------------------------------------------------------------------------------
+# (14) merging
+# --------------------------------------------------------------------------------------------
+
+
+def _planted(rng, N=20, noise=0):
+    """Parts with planted presence patterns, 2-4 latent functions each, shuffled indices."""
+    pres = {
+        "common": np.ones(N, bool),
+        "arm": rng.random(N) < 0.5,
+        "leg": rng.random(N) < 0.6,
+        "base": rng.random(N) < 0.3,
+    }
+    for k in ("arm", "leg", "base"):  # make sure patterns differ and are non-empty
+        pres[k][rng.choice(N, 2, replace=False)] = [True, False]
+    sizes = {"common": 4, "arm": 3, "leg": 2, "base": 3}
+    cols, names = [], []
+    for k, m in sizes.items():
+        for _ in range(m):
+            cols.append(pres[k].copy())
+            names.append(k)
+    S = np.stack(cols, axis=1)
+    perm = rng.permutation(S.shape[1])
+    S, names = S[:, perm], [names[p] for p in perm]
+    for _ in range(noise):  # drop single entries (a latent function missed on one shape)
+        s, l = rng.integers(N), rng.integers(S.shape[1])
+        S[s, l] = False
+    truth = sorted(
+        (sorted(i for i, n in enumerate(names) if n == k) for k in sizes), key=lambda g: g[0]
+    )
+    return S, truth, pres
+
+
+def test_merging_score_values():
+    S = np.array([[1, 1, 1], [1, 1, 0], [1, 1, 0], [0, 0, 1]], bool)
+    assert merging_score(S, [0], [1]) == 1.0  # always together
+    assert merging_score(S, [0], [2]) == pytest.approx(1 / 3)
+    assert merging_score(S, [0, 1], [2]) == pytest.approx(1 / 3)
+    np.testing.assert_array_equal(group_presence(S, [[0, 1], [2]]),
+                                  [[1, 1], [1, 0], [1, 0], [0, 1]])
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_merging_recovers_planted_parts(seed):
+    rng = np.random.default_rng(seed)
+    S, truth, pres = _planted(rng)
+    groups = merge_latent_functions(S)
+    assert groups == truth
+    P = group_presence(S, groups)
+    assert sorted(map(tuple, P.T)) == sorted(tuple(p) for p in pres.values())
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_merging_tolerates_a_missed_entry(seed):
+    # one latent function missed on one of 20 shapes: its score with its part is >= 19/20
+    rng = np.random.default_rng(100 + seed)
+    S, truth, _ = _planted(rng, N=40, noise=1)
+    assert merge_latent_functions(S) == truth
+
+
+def test_merging_drops_absent_and_stops_at_threshold():
+    S = np.array([[1, 0, 1], [1, 0, 0], [1, 0, 0], [1, 0, 0]], bool)
+    assert merge_latent_functions(S) == [[0], [2]]  # score 1/4 < 0.9; column 1 is nowhere
+    assert merge_latent_functions(S, threshold=0.2) == [[0, 2]]
+
+
+# --------------------------------------------------------------------------------------------
+# (16) subspaces and unaries
+# --------------------------------------------------------------------------------------------
+
+
+def test_subspaces_span_pinv_columns():
+    rng = np.random.default_rng(0)
+    K, L = 12, 6
+    Yi = rng.normal(size=(L, K))
+    Yp = np.linalg.pinv(Yi)  # (K, L)
+    subs = shape_subspaces(Yp, [[0, 1], [2, 3, 4], [5]])
+    assert [q.shape[1] for q in subs] == [2, 3, 1]
+    # the latent functions of a group, carried to F_i by Y_i^+, lie in its subspace
+    U = unary_potentials(Yp.T, subs)  # rows = functions Y_i^+ e_l
+    for l, g in enumerate([0, 0, 1, 1, 1, 2]):
+        assert U[l, g] < 1e-10
+        assert np.all(U[l, np.arange(3) != g] > 1e-3)
+    assert np.all((U >= 0) & (U <= 1 + 1e-12))
+
+
+# --------------------------------------------------------------------------------------------
+# (17) adjacency
+# --------------------------------------------------------------------------------------------
+
+
+def _cube():
+    V = np.array(list(itertools.product([0.0, 1.0], repeat=3)))
+    F = []
+    for axis in range(3):
+        for side in (0.0, 1.0):
+            q = [i for i in range(8) if V[i, axis] == side]
+            a, b, c, d = q  # square corners in binary order: a-b-d-c around
+            F += [[a, b, d], [a, d, c]]
+    return V, np.array(F)
+
+
+def test_face_adjacency_dihedral_and_knn():
+    V, F = _cube()
+    e, w = face_adjacency(V, F)
+    assert len(e) == 18  # 6 diagonals (coplanar) + 12 cube edges
+    flat = -np.log(np.deg2rad(5.0) / np.pi)
+    assert np.sum(np.isclose(w, flat)) == 6
+    assert np.sum(np.isclose(w, np.log(2.0))) == 12  # 90 degrees: -log(1/2)
+    # a soup: every triangle with its own vertices, shifted apart -> no shared edges
+    rng = np.random.default_rng(0)
+    Vs = np.concatenate([V[f] + rng.normal(scale=1e-3, size=(3, 3)) for f in F])
+    Fs = np.arange(len(Vs)).reshape(-1, 3)
+    e2, w2 = face_adjacency(Vs, Fs, knn=3, knn_weight=0.7)
+    assert len(e2) >= len(Fs) * 3 // 2 and np.all(w2 == 0.7)
+    assert np.all(e2[:, 0] < e2[:, 1])
+
+
+# --------------------------------------------------------------------------------------------
+# (15) solver vs brute force
+# --------------------------------------------------------------------------------------------
+
+
+def _random_mrf(rng, n, L=3):
+    U = rng.random((n, L))
+    pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)])
+    e = pairs[rng.random(len(pairs)) < 0.45]
+    w = rng.random(len(e)) * rng.choice([0.2, 0.6, 1.5])
+    return U, e, w
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_expansion_moves_are_exact(backend):
+    """Every single move is the brute-force best of all 2^n expansion moves."""
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        n = int(rng.integers(2, 9))
+        U, e, w = _random_mrf(rng, n)
+        z = rng.integers(0, 3, n)
+        for alpha in range(3):
+            got = _expansion_move(U, e, w, z, alpha, MINCUT[backend])
+            best = min(
+                potts_energy(U, e, w, np.where(np.array(m, bool), alpha, z))
+                for m in itertools.product([0, 1], repeat=n)
+            )
+            assert potts_energy(U, e, w, got) == pytest.approx(best, abs=1e-6)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_alpha_expansion_vs_brute_force(backend):
+    """Final labelling: no expansion move improves it (checked by enumeration), energy
+    <= 2 x the global minimum (the Potts bound for unaries >= 0), and in practice it is the
+    global minimum on nearly every tiny graph (measured: 60/60 here)."""
+    rng = np.random.default_rng(2)
+    exact = 0
+    trials = 60
+    for _ in range(trials):
+        n = int(rng.integers(2, 9))
+        U, e, w = _random_mrf(rng, n)
+        z = alpha_expansion(U, e, w, backend=backend)
+        E = potts_energy(U, e, w, z)
+        _, Eopt = brute_force_potts(U, e, w)
+        assert Eopt - 1e-9 <= E <= 2 * Eopt + 1e-9
+        for alpha in range(3):
+            for m in itertools.product([0, 1], repeat=n):
+                cand = np.where(np.array(m, bool), alpha, z)
+                assert potts_energy(U, e, w, cand) >= E - 1e-9
+        exact += E <= Eopt + 1e-9
+    assert exact >= 0.9 * trials, exact
+
+
+def test_backends_agree_on_a_larger_graph():
+    if len(BACKENDS) < 2:
+        pytest.skip("PyMaxflow not installed")
+    rng = np.random.default_rng(3)
+    n = 300
+    U = rng.random((n, 4))
+    e = np.unique(np.sort(rng.integers(0, n, (900, 2)), axis=1), axis=0)
+    e = e[e[:, 0] != e[:, 1]]
+    w = rng.random(len(e)) * 0.5
+    E = [potts_energy(U, e, w, alpha_expansion(U, e, w, backend=b)) for b in BACKENDS]
+    assert E[0] == pytest.approx(E[1], rel=1e-6)
+    assert E[0] < potts_energy(U, e, w, U.argmin(1))
+
+
+# --------------------------------------------------------------------------------------------
+# the chain on generated chairs
+# --------------------------------------------------------------------------------------------
+
+
+def test_cosegment_generated_chairs():
+    from fmapflow.evaluation.metrics import coseg_accuracy
+    from fmapflow.geometry import compute_basis, sample_vertices, shape_from_arrays
+    from fmapflow.geometry.basis import face_integrals
+    from fmapflow.maps.functional import point_correspondences
+    from fmapflow.network import PairCorrespondences, solve_network
+    from fmapflow.synth.chairs import generate_shape, true_correspondence
+
+    # 6 chairs with varied parts: seat+back on all; legs on 3, arms on 4, rails on 3,
+    # runners on 2, a swivel base on 1
+    gens = [generate_shape("chairs", i, seed=0) for i in range(6)]
+    shapes = [shape_from_arrays(g.vertices, g.faces, shape_id=g.id) for g in gens]
+    bases = [compute_basis(s, k=30) for s in shapes]
+    samples = [sample_vertices(s, 100) for s in shapes]
+    N = len(gens)
+    pairs = np.array([(i, j) for i in range(N) for j in range(N) if i != j])
+    C, D = [], []
+    for i, j in pairs:  # oracle network: ground-truth point correspondences
+        c, d = point_correspondences(
+            bases[i], bases[j], samples[i],
+            true_correspondence(gens[i], gens[j], vertices=samples[i]),
+        )
+        C.append(c)
+        D.append(d)
+    corr = PairCorrespondences.from_arrays(pairs, C, D, basis_sizes=[b.K for b in bases])
+    net, _ = solve_network(corr)
+    adj = [face_adjacency(g.vertices, g.faces) for g in gens]
+    res = cosegment(net, [face_integrals(b) for b in bases],
+                    [a[0] for a in adj], [a[1] for a in adj])
+
+    assert len(res.labels) == N
+    for s in range(N):
+        assert res.labels[s].shape == (gens[s].n_faces,)
+        assert set(np.unique(res.labels[s])) <= set(np.flatnonzero(res.presence[s]))
+    assert 3 <= len(res.groups) <= 12
+
+    areas = [s.face_areas for s in shapes]
+    truth = [g.face_labels for g in gens]
+    # parts present on exactly the same shapes cannot be told apart by (14) (the paper: a
+    # homogeneous collection gives one segment); merge those ground-truth labels
+    pattern = {}
+    for lab in np.unique(np.concatenate(truth)):
+        pattern.setdefault(tuple(lab in g.parts for g in gens), []).append(int(lab))
+    merge = {lab: min(v) for v in pattern.values() for lab in v}
+    ident = [np.vectorize(merge.get)(t) for t in truth]
+    assert len(pattern) == 6  # seat+back, leg, arm, base, runner, rail
+
+    acc_ident = coseg_accuracy(res.labels, ident, areas)
+    acc_raw = coseg_accuracy(res.labels, truth, areas)
+    # trivial baseline: the whole shape as one segment
+    base = coseg_accuracy([np.zeros(len(t), int) for t in ident], ident, areas)
+    # per-part recall under the same global one-to-one matching: the one-segment baseline
+    # recalls 1 of the 6 identifiable parts, i.e. a mean of 1/6
+    from scipy.optimize import linear_sum_assignment
+
+    pl, tl = np.concatenate(res.labels), np.concatenate(ident)
+    w = np.concatenate([a / a.sum() for a in areas])
+    pv, pc = np.unique(pl, return_inverse=True)
+    tv, tc = np.unique(tl, return_inverse=True)
+    W = np.zeros((len(pv), len(tv)))
+    np.add.at(W, (pc, tc), w)
+    r, c = linear_sum_assignment(W, maximize=True)
+    recall = np.zeros(len(tv))
+    recall[c] = W[r, c] / W.sum(axis=0)[c]
+    recall = dict(zip(tv.tolist(), recall, strict=True))
+    # measured on this collection: identifiable accuracy 0.78 (one-segment baseline 0.71),
+    # raw 0.48 against the 7 true labels; recall seat+back 1.00, leg 0.50, arm 0.36,
+    # rail 0.07, runner 0, base 0 (mean 0.32)
+    assert acc_ident >= 0.74 and acc_ident >= base + 0.04, (acc_ident, base, res.groups)
+    assert acc_raw >= 0.42, acc_raw
+    assert np.mean(list(recall.values())) >= 0.25, recall
+    assert recall[2] >= 0.35 and recall[3] >= 0.25, recall  # legs, arms
