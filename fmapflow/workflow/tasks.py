@@ -339,6 +339,39 @@ def _rep_shape(store: RunStore, group: int, shape: int):
     return shape_from_arrays(V, F, shape_id=store.meta["shapes"]["ids"][shape]), pos
 
 
+class _Level1Cache:
+    """Level-1 node arrays read once per task (each group's representatives are used by
+    many edges of an inter-latent task; reading them per shape re-decompressed whole
+    chunks)."""
+
+    NAMES = ("members", "reps", "rep_offsets", "rep_vertices", "rep_faces", "offsets",
+             "evecs", "evals", "samples")
+
+    def __init__(self, store: RunStore):
+        self.store = store
+        self.nodes: dict[int, dict[str, np.ndarray]] = {}
+
+    def node(self, group: int) -> dict[str, np.ndarray]:
+        if group not in self.nodes:
+            self.nodes[group] = self.store.read(level_path(1, group), *self.NAMES)
+        return self.nodes[group]
+
+    def representative(self, group: int, shape: int):
+        """(mesh, stored basis, samples) of a representative shape of a level-1 group."""
+        from ..geometry.mesh import shape_from_arrays
+
+        d = self.node(group)
+        pos = int(np.flatnonzero(d["members"] == shape)[0])
+        k = int(np.flatnonzero(d["reps"] == pos)[0])
+        (v0, f0), (v1, f1) = d["rep_offsets"][k], d["rep_offsets"][k + 1]
+        mesh = shape_from_arrays(d["rep_vertices"][v0:v1], d["rep_faces"][f0:f1],
+                                 shape_id=self.store.meta["shapes"]["ids"][shape])
+        o0, o1 = int(d["offsets"][pos]), int(d["offsets"][pos + 1])
+        basis = StoredBasis(evecs=np.asarray(d["evecs"][o0:o1], dtype=np.float64),
+                            evals=np.asarray(d["evals"][pos]))
+        return mesh, basis, np.asarray(d["samples"][pos])
+
+
 # -- composition through the hierarchy ---------------------------------------------------
 def _node_maps(store: RunStore, level: int, group: int):
     d = store.read(level_path(level, group), "members", "Y", "Y_pinv")
@@ -429,14 +462,12 @@ def interlatent_task(
     rng = np.random.default_rng([cfg.seed, level, group, member])
     g_of = _group_of_shape(store)
     cache: dict[int, Any] = {}
+    groups = _Level1Cache(store)
 
     def shape_data(s: int):
         """(basis, samples, matching data) of representative shape s."""
         if s not in cache:
-            g = g_of[s]
-            shape, p = _rep_shape(store, g, s)
-            b = stored_basis(store, g, p)
-            smp = np.asarray(store.read_rows(level_path(1, g), "samples", p))
+            shape, b, smp = groups.representative(g_of[s], s)
             big = None
             if cfg.matcher == "spectral":
                 big = compute_basis(shape, k=max(SPECTRAL_BASIS, cfg.basis_size), seed=cfg.seed)
