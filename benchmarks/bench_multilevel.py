@@ -56,8 +56,9 @@ def _du_mib(path: Path) -> float:
     return int(out.stdout.split()[0]) / 1024.0
 
 
-def one_run(shapes: Path, store: Path, workers: int, cfg: Config, memory_limit: str) -> dict:
-    if store.exists():
+def one_run(shapes: Path, store: Path, workers: int, cfg: Config, memory_limit: str,
+            resume: bool = False) -> dict:
+    if store.exists() and not resume:
         shutil.rmtree(store)
     t0 = time.perf_counter()
     with connect(workers=workers, memory_limit=memory_limit, dashboard=None) as client:
@@ -94,6 +95,9 @@ def main() -> None:
     ap.add_argument("--work", default="/tmp/fmapflow-bench", help="collections and stores")
     ap.add_argument("--speedup", action="store_true", help="also run with 1 worker")
     ap.add_argument("--eval-pairs", type=int, default=100)
+    ap.add_argument("--resume", action="store_true",
+                    help="keep an existing store and resume it (figures then cover this "
+                    "invocation only; 'stages' says what was skipped)")
     ap.add_argument("--out", default=None, help="JSON (default results/multilevel_<N>.json)")
     args = ap.parse_args()
     configure(0)
@@ -109,7 +113,7 @@ def main() -> None:
     counts = [1, args.workers] if args.speedup else [args.workers]
     for w in counts:
         store = work / f"run-{args.count}-w{w}.zarr"
-        r = one_run(coll / "shapes", store, w, cfg, args.memory_limit)
+        r = one_run(coll / "shapes", store, w, cfg, args.memory_limit, resume=args.resume)
         print(json.dumps(r, indent=1), flush=True)
         runs.append(r)
     best = work / f"run-{args.count}-w{args.workers}.zarr"
