@@ -86,7 +86,7 @@ def _config_from(args: argparse.Namespace):
         basis_size=args.basis_size, samples=args.samples, group_size=args.group_size,
         interlatent_pairs=args.interlatent_pairs, levels=args.levels, matcher=args.matcher,
         latent_graph=args.latent_graph, latent_knn=args.latent_knn, pair_knn=args.pair_knn,
-        seed=args.seed,
+        correspondences=args.correspondences, seed=args.seed,
     )
 
 
@@ -268,6 +268,10 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
     r.add_argument("--pair-knn", type=int, default=0,
                    help="match each shape only with its k nearest group mates in D2 (both "
                    "directions; 0 = all ordered pairs of a group, the default)")
+    r.add_argument("--correspondences", default=None,
+                   help="your own point correspondences (CSV 'source_id,source_vertex,"
+                   "target_id,target_vertex', 0-based file vertex ids, or the same as .npz): "
+                   "the pairs they cover use them instead of automatic matching")
     r.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     where = r.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, default=None,

@@ -42,6 +42,9 @@ class Config:
         Level-1 pair graph: each shape is matched to its ``pair_knn`` nearest group mates
         in D2 (both directions, the graph made connected); 0 = all ordered pairs (the
         paper's single-level setting).
+    correspondences : str or None
+        The user's point-correspondence file (CSV/NPZ, :mod:`fmapflow.maps.correspondence`):
+        level-1 pairs it covers use it instead of automatic matching.
     d2_pairs : int
         Point pairs of each D2 histogram (sampling noise about ``sqrt(64 / d2_pairs)`` in
         L1; grouping does not need more).
@@ -65,6 +68,7 @@ class Config:
     levels: int | None = None
     matcher: str = "auto"
     pair_knn: int = 0
+    correspondences: str | None = None
     d2_pairs: int = 32768
     grouping_knn: int = 10
     latent_graph: str = "knn"

@@ -311,3 +311,54 @@ def test_hierarchy_is_close_to_the_single_level_solve(finished, client, chairs, 
     assert acc["single"] > 0.6
     assert acc["hierarchy"] >= acc["single"] - 0.05, acc
     assert np.mean(np.concatenate(agree)) > 0.8
+
+
+def test_user_correspondences_replace_automatic_ones(client, chairs, tmp_path):
+    from fmapflow.maps.correspondence import PointCorrespondences, write_point_correspondences
+    from fmapflow.synth.chairs import true_correspondence
+    from fmapflow.synth.collection import load_truth
+
+    src = tmp_path / "in"
+    src.mkdir()
+    ids = [p.stem for p in sorted((chairs / "shapes").iterdir())[:6]]
+    for sid in ids:
+        shutil.copy(chairs / "shapes" / f"{sid}.obj", src)
+    truth = {sid: load_truth(chairs / "truth" / f"{sid}.npz") for sid in ids}
+    from fmapflow.geometry import load_shape, sample_vertices
+
+    mapping = {}
+    for a in ids:
+        v = sample_vertices(load_shape(src / f"{a}.obj"), 40)
+        for b in ids:
+            if a != b:
+                t = true_correspondence(truth[a], truth[b], vertices=v)
+                mapping[(a, b)] = np.stack([v[t >= 0], t[t >= 0]], axis=1)
+    corr = tmp_path / "mine.csv"
+    write_point_correspondences(corr, PointCorrespondences.from_pairs(mapping))
+    cfg = replace(CFG, levels=1, correspondences=str(corr))
+    run_collection(src, tmp_path / "u.zarr", config=cfg, client=client)
+    m = RunStore(tmp_path / "u.zarr").marker("levels/1/0")["summary"]
+    assert m["user_pairs"] == 30 and m["pairs"] == 30
+    # ground-truth input: the network maps the other vertices nearly right
+    # ground-truth input: the network maps other vertices about as well as (or better
+    # than) the network of automatic correspondences on the same shapes (K = 20 limits both)
+    run_collection(src, tmp_path / "auto.zarr", config=replace(CFG, levels=1), client=client)
+    rng = np.random.default_rng(1)
+    acc = {"user": [], "auto": []}
+    for a, b in [(ids[0], ids[1]), (ids[2], ids[3]), (ids[4], ids[5])]:
+        verts = rng.choice(len(truth[a]["part"]), 200, replace=False)
+        true = true_correspondence(truth[a], truth[b], vertices=verts)
+        mesh = load_shape(src / f"{b}.obj")
+        for name in acc:
+            out = transfer_vertices(tmp_path / f"{'u' if name == 'user' else name}.zarr", a, b,
+                                    verts[true >= 0])
+            err = np.linalg.norm(mesh.vertices[out] - mesh.vertices[true[true >= 0]], axis=1)
+            acc[name].append(np.mean(err / np.sqrt(mesh.area) <= 0.10))
+    user, auto = np.mean(acc["user"]), np.mean(acc["auto"])
+    assert user > 0.6 and user >= auto - 0.05, acc
+    # a vertex beyond the file is an error naming the file, the pair and the vertex
+    bad = tmp_path / "bad.csv"
+    bad.write_text(f"source_id,source_vertex,target_id,target_vertex\n{a},99999999,{b},0\n")
+    with pytest.raises(FmapflowError, match=r"bad\.csv: pair .* vertex 99999999"):
+        run_collection(src, tmp_path / "b.zarr", client=client,
+                       config=replace(CFG, levels=1, correspondences=str(bad)))

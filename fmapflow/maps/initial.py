@@ -358,9 +358,11 @@ def match_samples(
         _match_rigid(data, pairs, out, dist, m, c, round_trip, options)
     dt = time.perf_counter() - t0
     kept = float(np.mean(out[:, :m] >= 0))
-    log.info("matched %d pairs (%s, %d candidate(s)) in %.2f s (%.1f ms/pair); %.0f%% of the "
-             "primary correspondences kept (round trip %s)", P, matcher, c, dt, 1e3 * dt / P,
-             100 * kept, round_trip)
+    # a multi-level run calls this thousands of times: only big calls are worth a line
+    (log.info if P >= 100 else log.debug)(
+        "matched %d pairs (%s, %d candidate(s)) in %.2f s (%.1f ms/pair); %.0f%% of the "
+        "primary correspondences kept (round trip %s)", P, matcher, c, dt, 1e3 * dt / P,
+        100 * kept, round_trip)
     return (out, dist) if return_round_trip else out
 
 

@@ -254,6 +254,12 @@ def run_collection(
         raise InputError(f"unknown matcher {cfg.matcher!r}: use auto, rigid or spectral")
     if cfg.latent_graph not in ("knn", "complete"):
         raise InputError(f"unknown latent graph {cfg.latent_graph!r}: use knn or complete")
+    if cfg.correspondences:
+        from ..maps.correspondence import read_point_correspondences
+
+        path = Path(cfg.correspondences).resolve()
+        read_point_correspondences(path)  # a bad file fails here, before any work
+        cfg = replace(cfg, correspondences=str(path))
     found = find_shape_files(input)
     if not found:
         raise InputError(f"{input}: no shape files found")

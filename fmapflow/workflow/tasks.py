@@ -178,6 +178,35 @@ def _group_pairs(n: int, descriptors: np.ndarray | None = None, k: int = 0) -> n
     return latent_graph(descriptors, graph="knn", k=k)
 
 
+def _user_pairs(cfg: Config, shapes) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]:
+    """The user's point correspondences between members of a group, by local pair index,
+    as vertex ids of the loaded (cleaned) meshes.  A vertex id beyond the file's vertices
+    is an error naming the file; a correspondence whose vertex was removed by cleaning is
+    skipped (source) or maps to nothing (target)."""
+    from ..errors import InputError
+    from ..maps.correspondence import read_point_correspondences
+
+    pos = {s.id: k for k, s in enumerate(shapes)}
+    out = {}
+    for (a, b), rows in read_point_correspondences(cfg.correspondences).by_pair().items():
+        if a not in pos or b not in pos:
+            continue
+        i, j = pos[a], pos[b]
+        for sh, col, name in ((shapes[i], 0, a), (shapes[j], 1, b)):
+            n_file = (sh.n_vertices if sh.source_vertex_ids is None
+                      else int(sh.source_vertex_ids.max()) + 1)
+            if rows[:, col].max() >= n_file:
+                raise InputError(
+                    f"{cfg.correspondences}: pair ({a}, {b}): vertex {int(rows[:, col].max())} "
+                    f"of shape {name} is out of range (it has {n_file} vertices)")
+        src = shapes[i].map_vertex_ids(rows[:, 0])
+        dst = shapes[j].map_vertex_ids(rows[:, 1])
+        keep = src >= 0
+        if keep.any():
+            out[(i, j)] = (src[keep], dst[keep])
+    return out
+
+
 def _match(shapes, samples, pairs, matcher: str, bases_big, seed: int) -> np.ndarray:
     from ..maps.initial import match_samples, prepare_matching
 
@@ -237,16 +266,36 @@ def solve_shape_group(
         Yp = np.eye(K)[None]
         stats: dict[str, Any] = {"pairs": 0}
     else:
+        user = _user_pairs(cfg, shapes) if cfg.correspondences else {}
         d2 = store.root["shapes/d2"].oindex[np.asarray(kept)] if cfg.pair_knn else None
         pairs = _group_pairs(n, d2, cfg.pair_knn)
+        if user:
+            # the user's correspondences instead of automatic ones; members they do not
+            # cover keep their automatic pairs so that every shape is in the graph
+            covered = {i for ij in user for i in ij}
+            auto = [tuple(p) for p in pairs if p[0] not in covered or p[1] not in covered]
+            pairs = np.array(sorted(set(user) | set(auto)), dtype=np.int64)
+        else:
+            auto = [tuple(p) for p in pairs]
         t1 = time.perf_counter()
-        matches = _match(shapes, samples, pairs, cfg.matcher, bases_big, cfg.seed)
+        todo = np.array([p for p in map(tuple, pairs) if p not in user], dtype=np.int64)
+        matched = (_match(shapes, samples, todo.reshape(-1, 2), cfg.matcher, bases_big, cfg.seed)
+                   if len(todo) else [])
+        found = {tuple(p): np.asarray(m) for p, m in zip(todo, matched, strict=True)}
         t_match = time.perf_counter() - t1
         Cs, Ds = [], []
-        for (i, j), img in zip(pairs, matches, strict=True):
-            C, D = _pair_cd(bases[i], bases[j], samples[i], np.asarray(img))
+        for i, j in map(tuple, pairs):
+            if (i, j) in user:
+                src, dst = user[(i, j)]
+                C, D = _pair_cd(bases[i], bases[j], src, dst, drop=False)
+            else:
+                C, D = _pair_cd(bases[i], bases[j], samples[i], found[(i, j)])
             Cs.append(C)
             Ds.append(D)
+        m_max = max(c.shape[1] for c in Cs)
+        Cs = [np.pad(c, ((0, 0), (0, m_max - c.shape[1]))) for c in Cs]
+        Ds = [np.pad(d, ((0, 0), (0, m_max - d.shape[1]))) for d in Ds]
+        matches = np.concatenate([m.ravel() for m in found.values()]) if found else np.zeros(1)
         corr = PairCorrespondences.from_arrays(
             pairs, np.stack(Cs), np.stack(Ds), basis_sizes=np.full(n, K), source=node
         )
@@ -257,7 +306,8 @@ def solve_shape_group(
         t4 = time.perf_counter()
         Y, Yp = lat.Y, lat.Y_pinv
         stats = {
-            "pairs": int(len(pairs)), "dropped": float(np.mean(np.asarray(matches) < 0)),
+            "pairs": int(len(pairs)), "user_pairs": len(user),
+            "dropped": float(np.mean(np.asarray(matches) < 0)),
             "match_seconds": t_match, "recovery_seconds": t3 - t2,
             "recovery_iterations": int(rec.iterations), "extraction_seconds": t4 - t3,
             "extraction_iterations": int(lat.iterations),
