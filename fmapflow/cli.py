@@ -29,6 +29,9 @@ Typical use:
   fmapflow status --store out/chairs.zarr
   fmapflow transfer --store out/chairs.zarr --source 3 --target 17 --vertices 0,10,200
   fmapflow solve --input CORR.npz --output NET.npz   (your own correspondences)
+  fmapflow explore retrieve --store out/chairs.zarr --query 3 --faces 10,11,12 --out out/q3
+                                          (shape differences: retrieval, interpolation,
+                                          classification; paper section 5.2)
 """
 
 
@@ -156,6 +159,62 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
         raise InputError(f"{where}: no vertex ids")
     out = transfer_vertices(args.store, args.source, args.target, ids)
     sys.stdout.write("".join(f"{int(v)}\n" for v in out))
+    return 0
+
+
+def _id_list(text: str | None, where: str) -> list[int] | None:
+    from .errors import InputError
+
+    if text is None:
+        return None
+    ids = []
+    for k, tok in enumerate(text.replace(",", " ").split()):
+        try:
+            ids.append(int(tok))
+        except ValueError:
+            raise InputError(f"{where}: item {k + 1} ({tok!r}) is not an integer id") from None
+    if not ids:
+        raise InputError(f"{where}: the region is empty (no ids)")
+    return ids
+
+
+def _region_from(args: argparse.Namespace) -> dict:
+    from .errors import InputError
+
+    given = [n for n in ("faces", "vertices", "part") if getattr(args, n) is not None]
+    if len(given) > 1:
+        raise InputError("give at most one of --faces, --vertices and --part")
+    return {
+        "faces": _id_list(args.faces, "--faces"),
+        "vertices": _id_list(args.vertices, "--vertices"),
+        "part": args.part, "labels": args.labels,
+    }
+
+
+def _cmd_explore(args: argparse.Namespace) -> int:
+    from .apps import explore
+
+    plot = not args.no_plot
+    if args.action == "retrieve":
+        res = explore.write_retrieval(args.store, args.query, _region_from(args), top=args.top,
+                                      out=args.out, plot=plot)
+        for r in res["results"]:
+            log.info("%3d. %-24s %.4f", r["rank"], r["id"], r["score"])
+    elif args.action == "interpolate":
+        res = explore.write_interpolation(args.store, args.a, args.b, _region_from(args),
+                                          t=args.t, top=args.top, out=args.out, plot=plot)
+        for r in res["results"]:
+            log.info("%3d. %-24s %.4f (t=%.2f)", r["rank"], r["id"], r["distance"],
+                     r["line_position"])
+    else:
+        landmarks = args.landmarks
+        res = explore.write_classes(
+            args.store, landmarks=int(landmarks) if landmarks.isdigit() else
+            [s for s in landmarks.split(",") if s], k=args.k, seed=args.seed, out=args.out,
+            plot=plot)
+        for q, members in enumerate(res["classes"]):
+            log.info("class %d: %s", q, " ".join(members))
+    log.info("wrote %s", args.out)
     return 0
 
 
@@ -308,6 +367,70 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
     x.add_argument("--vertices", default=None, help="comma-separated source vertex ids")
     x.add_argument("--vertices-file", default=None, help="file with one source vertex id per line")
     x.set_defaults(func=_cmd_transfer)
+
+    e = sub.add_parser(
+        "explore", help="shape differences on a finished run: retrieval, interpolation, classes",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="""\
+Explore a finished run with shape difference operators (paper section 5.2):
+  retrieve     rank shapes by how little the map from the query distorts a region of
+               interest on it (Figure 10): DIR/retrieval.json, DIR/retrieval.png
+  interpolate  shapes between (or beyond) a and b at position t of the line from a's
+               region function g to D_ab g (Figure 11): DIR/interpolation.json,
+               DIR/interpolation.png, DIR/interpolation_plot.png
+  classify     k-means classes of shape-difference descriptors against landmark shapes
+               (Figure 12): DIR/classes.json, DIR/classes.png
+The region is given as file face ids (--faces), file vertex ids (--vertices, 0-based as in
+the file) or a part label (--part, with --labels or a generated collection's labels/);
+without any of them the whole shape is used.
+""",
+    )
+    esub = e.add_subparsers(dest="action", metavar="ACTION", required=True)
+
+    def region_opts(q, on: str) -> None:
+        q.add_argument("--store", required=True, help="a finished run's Zarr store")
+        q.add_argument("--faces", default=None,
+                       help=f"comma-separated face ids of {on} (0-based, file order)")
+        q.add_argument("--vertices", default=None,
+                       help=f"comma-separated vertex ids of {on} (0-based, file order)")
+        q.add_argument("--part", type=int, default=None,
+                       help=f"part label of {on}: its faces with this label")
+        q.add_argument("--labels", default=None,
+                       help="per-face labels (.seg) for --part (default: the collection's "
+                       "labels/<id>.seg next to shapes/)")
+        q.add_argument("--top", type=int, default=10, help="shapes reported (default 10)")
+        q.add_argument("--out", required=True, help="output folder")
+        q.add_argument("--no-plot", action="store_true", help="write the JSON only")
+
+    er = esub.add_parser("retrieve", help="ROI-driven retrieval (Figure 10)",
+                         description="Rank every other shape j by ||D_qj g - g|| (ascending), "
+                         "g the region function on the query q.")
+    er.add_argument("--query", required=True, help="query shape id")
+    region_opts(er, "the query")
+    er.set_defaults(func=_cmd_explore)
+
+    ei = esub.add_parser("interpolate", help="interpolation / extrapolation (Figure 11)",
+                         description="Rank shapes j by ||D_aj g - ((1 - t) g + t D_ab g)||, g "
+                         "the region function on a.")
+    ei.add_argument("--a", required=True, help="source shape id")
+    ei.add_argument("--b", required=True, help="target shape id")
+    ei.add_argument("--t", type=float, default=0.5,
+                    help="position on the line (0.5 interpolates, 2 extrapolates; default 0.5)")
+    region_opts(ei, "shape a")
+    ei.set_defaults(func=_cmd_explore)
+
+    ec = esub.add_parser("classify", help="unsupervised classes (Figure 12)",
+                         description="Descriptors (D_l1j g_1, ..., D_lmj g_m) of every shape j "
+                         "against landmark shapes l (g: the whole landmark), clustered by k-means.")
+    ec.add_argument("--store", required=True, help="a finished run's Zarr store")
+    ec.add_argument("--k", type=int, default=3, help="number of classes (default 3)")
+    ec.add_argument("--landmarks", default="3",
+                    help="number of landmarks (farthest D2 points) or comma-separated ids "
+                    "(default 3)")
+    ec.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    ec.add_argument("--out", required=True, help="output folder")
+    ec.add_argument("--no-plot", action="store_true", help="write the JSON only")
+    ec.set_defaults(func=_cmd_explore)
     return p
 
 

@@ -1,0 +1,263 @@
+"""Headless renderings of exploration results (paper Figures 10-12).
+
+Matplotlib's Agg canvas only: no ``pyplot``, no global state, no display needed, safe in
+worker threads.  Meshes are drawn as ``mpl_toolkits.mplot3d`` ``Poly3DCollection`` with a
+simple Lambert shading; meshes with more than ``max_faces`` faces are drawn from a seeded
+random subset of their faces (highlighted faces first; edges drawn in the face colour close
+the pin holes), so a gallery renders in seconds.
+
+The synthetic collections are +Y up; the view looks at the front-left from above.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+__all__ = ["render_gallery", "scatter_plot", "MAX_FACES"]
+
+MAX_FACES = 4000
+_BASE = np.array([0.72, 0.74, 0.78])
+_HIGHLIGHT = np.array([0.90, 0.33, 0.10])
+_LIGHT = np.array([0.35, 0.8, 0.5]) / np.linalg.norm([0.35, 0.8, 0.5])
+
+
+def _figure(width: float, height: float, dpi: int):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=dpi)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _mesh_arrays(mesh):
+    """(vertices, faces) of a Shape, trimesh, dict or pair."""
+    if hasattr(mesh, "vertices") and hasattr(mesh, "faces"):
+        V, F = mesh.vertices, mesh.faces
+    elif isinstance(mesh, dict):
+        V, F = mesh["vertices"], mesh["faces"]
+    else:
+        V, F = mesh
+    V = np.asarray(V, dtype=float)
+    F = np.asarray(F, dtype=np.int64)
+    if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
+        raise InputError(f"a mesh needs vertices (n, 3) and faces (f, 3), got {V.shape}, "
+                         f"{F.shape}")
+    if F.size and (F.min() < 0 or F.max() >= len(V)):
+        raise InputError("mesh faces index vertices out of range")
+    return V, F
+
+
+def _mask(h, n_faces: int) -> np.ndarray | None:
+    if h is None:
+        return None
+    h = np.asarray(h)
+    if h.dtype == bool:
+        if h.shape != (n_faces,):
+            raise InputError(f"highlight mask has shape {h.shape}, mesh has {n_faces} faces")
+        return h
+    m = np.zeros(n_faces, dtype=bool)
+    ids = h.astype(np.int64).ravel()
+    if ids.size and (ids.min() < 0 or ids.max() >= n_faces):
+        raise InputError(f"highlight face ids out of range 0..{n_faces - 1}")
+    m[ids] = True
+    return m
+
+
+def _subsample(n_faces: int, mask, max_faces: int, seed: int) -> np.ndarray:
+    if n_faces <= max_faces:
+        return np.arange(n_faces)
+    rng = np.random.default_rng(seed)
+    if mask is None or not mask.any():
+        return np.sort(rng.choice(n_faces, max_faces, replace=False))
+    hi, lo = np.flatnonzero(mask), np.flatnonzero(~mask)
+    n_hi = min(hi.size, max_faces // 2)
+    n_lo = min(lo.size, max_faces - n_hi)
+    return np.sort(np.concatenate([rng.choice(hi, n_hi, replace=False),
+                                   rng.choice(lo, n_lo, replace=False)]))
+
+
+def _draw_mesh(ax, V, F, mask, *, max_faces: int, seed: int, elev: float, azim: float):
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    n_all = len(F)
+    keep = _subsample(n_all, mask, max_faces, seed)
+    F = F[keep]
+    m = None if mask is None else mask[keep]
+    # Plot coordinates: x -> x, -z -> y (depth), y -> z (up) for +Y-up meshes.
+    P = V[:, [0, 2, 1]] * np.array([1.0, -1.0, 1.0])
+    tri = P[F]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    shade = 0.35 + 0.65 * np.abs(n @ _LIGHT)  # two-sided Lambert
+    col = np.tile(_BASE, (len(F), 1))
+    if m is not None:
+        col[m] = _HIGHLIGHT
+    col = np.clip(col * shade[:, None], 0, 1)
+    # Edges in the face colour close the pin holes a face subsample leaves.
+    lw = 0.0 if len(keep) == n_all else 0.6
+    pc = Poly3DCollection(tri, facecolors=col, edgecolors=col if lw else "none", linewidths=lw)
+    ax.add_collection3d(pc)
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    c, r = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-9)
+    ax.set_xlim(c[0] - r, c[0] + r)
+    ax.set_ylim(c[1] - r, c[1] + r)
+    ax.set_zlim(c[2] - r, c[2] + r)
+    ax.set_box_aspect((1, 1, 1))
+    ax.view_init(elev=elev, azim=azim)
+    ax.set_axis_off()
+
+
+def render_gallery(
+    meshes: Sequence,
+    titles: Sequence[str],
+    path: str | Path,
+    *,
+    highlight=None,
+    ncols: int | None = None,
+    max_faces: int = MAX_FACES,
+    panel: float = 2.6,
+    dpi: int = 100,
+    elev: float = 20.0,
+    azim: float = -60.0,
+    suptitle: str | None = None,
+    seed: int = 0,
+) -> Path:
+    """Draw meshes in a grid (query first, then ranked results) into a PNG.
+
+    Parameters
+    ----------
+    meshes : sequence
+        Shapes, trimesh meshes, ``{"vertices", "faces"}`` dicts or ``(V, F)`` pairs.
+    titles : sequence of str
+        One per mesh.
+    path : str or Path
+        PNG to write (parent folders created).
+    highlight : array_like or sequence, optional
+        Faces to colour: one face-id array / boolean mask for ``meshes[0]`` (the query's
+        ROI), or a sequence with one entry (None, ids or mask) per mesh.
+    ncols : int, optional
+        Panels per row (default min(n, 5)).
+    max_faces : int
+        Faces drawn per mesh at most (seeded subsample beyond).
+
+    Returns
+    -------
+    Path
+    """
+    meshes = list(meshes)
+    titles = [str(t) for t in titles]
+    if not meshes:
+        raise InputError("render_gallery: no meshes")
+    if len(titles) != len(meshes):
+        raise InputError(f"{len(titles)} titles for {len(meshes)} meshes")
+    if isinstance(max_faces, bool) or int(max_faces) < 1:
+        raise InputError(f"max_faces must be a positive integer, got {max_faces!r}")
+    arrays = [_mesh_arrays(m) for m in meshes]
+    if highlight is None:
+        hl = [None] * len(meshes)
+    elif (isinstance(highlight, Sequence) and not isinstance(highlight, np.ndarray)
+          and len(highlight) == len(meshes)
+          and all(h is None or np.ndim(h) == 1 for h in highlight)
+          and not all(np.isscalar(h) for h in highlight)):
+        hl = list(highlight)
+    else:
+        hl = [highlight] + [None] * (len(meshes) - 1)
+    masks = [_mask(h, len(F)) for h, (_, F) in zip(hl, arrays, strict=True)]
+    n = len(meshes)
+    ncols = min(n, 5) if ncols is None else max(1, min(int(ncols), n))
+    nrows = (n + ncols - 1) // ncols
+    head = 0.5 if suptitle else 0.0  # inches above the panels for the title
+    height = panel * nrows + head
+    fig = _figure(panel * ncols, height, dpi)
+    for k, ((V, F), m, title) in enumerate(zip(arrays, masks, titles, strict=True)):
+        ax = fig.add_subplot(nrows, ncols, k + 1, projection="3d")
+        _draw_mesh(ax, V, F, m, max_faces=int(max_faces), seed=seed + k, elev=elev, azim=azim)
+        ax.set_title(title, fontsize=8)
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=10)
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01,
+                        top=1 - (head + 0.25) / height if suptitle else 0.97,
+                        wspace=0.02, hspace=0.12)
+    return _save(fig, path)
+
+
+def scatter_plot(
+    points2d,
+    labels,
+    path: str | Path,
+    *,
+    names: Sequence[str] | None = None,
+    marks: dict | None = None,
+    xlabel: str = "",
+    ylabel: str = "",
+    title: str = "",
+    dpi: int = 110,
+) -> Path:
+    """Scatter plot of 2-D points coloured by label (Figure 11/12-style).
+
+    Parameters
+    ----------
+    points2d : array_like, shape (N, 2)
+    labels : sequence, length N
+        Class per point (any hashable; one colour each, with a legend).
+    path : str or Path
+        PNG to write.
+    names : sequence of str, optional
+        Text next to each point (shape ids).
+    marks : dict, optional
+        ``{name: (x, y)}`` extra labelled star markers (e.g. the endpoints a and b).
+
+    Returns
+    -------
+    Path
+    """
+    P = np.asarray(points2d, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 2:
+        raise InputError(f"points2d must have shape (N, 2), got {P.shape}")
+    if not np.all(np.isfinite(P)):
+        raise InputError("points2d holds NaN or inf")
+    labels = list(labels)
+    if len(labels) != len(P):
+        raise InputError(f"{len(labels)} labels for {len(P)} points")
+    if names is not None and len(names) != len(P):
+        raise InputError(f"{len(names)} names for {len(P)} points")
+    from matplotlib import colormaps
+
+    fig = _figure(6.4, 4.8, dpi)
+    ax = fig.add_subplot(1, 1, 1)
+    uniq = sorted(set(labels), key=str)
+    cmap = colormaps["tab10" if len(uniq) <= 10 else "tab20"]
+    lab = np.array([uniq.index(x) for x in labels], dtype=int)
+    for q, u in enumerate(uniq):
+        sel = lab == q
+        ax.scatter(P[sel, 0], P[sel, 1], s=36, color=cmap(q % cmap.N), label=str(u),
+                   edgecolors="k", linewidths=0.4)
+    if names is not None:
+        for (x, y), s in zip(P, names, strict=True):
+            ax.annotate(str(s), (x, y), xytext=(3, 3), textcoords="offset points", fontsize=6)
+    for s, (x, y) in (marks or {}).items():
+        ax.scatter([x], [y], marker="*", s=160, color="k", zorder=5)
+        ax.annotate(str(s), (x, y), xytext=(4, -10), textcoords="offset points", fontsize=8,
+                    weight="bold")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    if len(uniq) <= 20:
+        ax.legend(fontsize=7, loc="best", framealpha=0.8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _save(fig, path) -> Path:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, format="png")
+    return p
