@@ -63,6 +63,12 @@ def _contract(X: np.ndarray) -> np.ndarray:
     return (U * np.minimum(s, 1.0)) @ Vt
 
 
+# Stopping tolerance of (7) on latent spaces.  The upper-level solve is one serial task
+# (the speed-up's bound); on the 1000-chair level-2 problem (33 latent spaces, 418 pairs)
+# 1e-3 took 135 ADMM iterations instead of 285 at the default 1e-4, and moved X by 0.7 %
+# (3e-4: 200 iterations, 0.2 %).
+UPPER_LEVEL_TOL = 1e-3
+
 # Directions of a member's latent space that the upper level maps with less gain than
 # this get a latent function of their own (see keep_member_spaces).
 KEEP_WEAK = 0.5
@@ -661,7 +667,7 @@ def solve_latent_group(
             np.asarray(pairs), C, D, basis_sizes=dims, source=node
         )
         t1 = time.perf_counter()
-        rec = recover_maps(corr)
+        rec = recover_maps(corr, tol=UPPER_LEVEL_TOL)
         t2 = time.perf_counter()
         lat = extract_latent(rec.X, corr.basis_sizes, sigma_cut=cfg.sigma_cut, mu=cfg.mu)
         t3 = time.perf_counter()
