@@ -32,6 +32,7 @@ Typical use:
   fmapflow explore retrieve --store out/chairs.zarr --query 3 --faces 10,11,12 --out out/q3
                                           (shape differences: retrieval, interpolation,
                                           classification; paper section 5.2)
+  fmapflow coseg --store out/chairs.zarr --out out/coseg   (co-segmentation, section 5.1)
 """
 
 
@@ -215,6 +216,19 @@ def _cmd_explore(args: argparse.Namespace) -> int:
         for q, members in enumerate(res["classes"]):
             log.info("class %d: %s", q, " ".join(members))
     log.info("wrote %s", args.out)
+    return 0
+
+
+def _cmd_coseg(args: argparse.Namespace) -> int:
+    from .apps.coseg_io import write_cosegmentation
+
+    res = write_cosegmentation(args.store, out=args.out, threshold=args.threshold,
+                               smoothness=args.smoothness, shapes=args.shapes,
+                               plot=not args.no_plot)
+    log.info("%d groups (parts) over %d shapes: %s", res["n_groups"], res["n_shapes"],
+             " ".join(str(g) for g in res["groups"]))
+    log.info("wrote %d .seg files, coseg.json%s to %s", len(res["segmented"]),
+             ", coseg.png" if "figure" in res else "", args.out)
     return 0
 
 
@@ -431,6 +445,28 @@ without any of them the whole shape is used.
     ec.add_argument("--out", required=True, help="output folder")
     ec.add_argument("--no-plot", action="store_true", help="write the JSON only")
     ec.set_defaults(func=_cmd_explore)
+
+    c = sub.add_parser(
+        "coseg", help="consistent co-segmentation of a finished run (paper section 5.1)",
+        description="Group the latent functions of the network into consistent functional "
+        "subspaces (merging score (14), --threshold), then label the faces of every shape by "
+        "a Potts MRF (15)-(17) over the subspaces present on it. Writes DIR/<id>.seg (one "
+        "label per face of the shape's file, 0-based groups, the same label the same part on "
+        "every shape; -1 for faces removed by cleaning), DIR/coseg.json (groups, the groups "
+        "present on each shape, label counts) and DIR/coseg.png (up to 12 shapes coloured "
+        "by label).",
+    )
+    c.add_argument("--store", required=True, help="a finished run's Zarr store")
+    c.add_argument("--out", required=True, help="output folder")
+    c.add_argument("--threshold", type=float, default=0.9,
+                   help="merging threshold of (14) (default 0.9, the paper's)")
+    c.add_argument("--smoothness", type=float, default=1.0,
+                   help="factor on the pairwise term (default 1)")
+    c.add_argument("--shapes", type=int, default=None,
+                   help="segment only the first N shapes of the network (groups still from "
+                   "all shapes; default all)")
+    c.add_argument("--no-plot", action="store_true", help="no coseg.png")
+    c.set_defaults(func=_cmd_coseg)
     return p
 
 

@@ -1,0 +1,273 @@
+"""Co-segmenting a finished run (paper section 5.1): the I/O edge of :mod:`fmapflow.apps.coseg`.
+
+Reads a run store (:mod:`fmapflow.workflow.store`), builds for every shape of the unified
+network (:func:`fmapflow.workflow.access.open_network`) the inputs of
+:func:`fmapflow.apps.coseg.cosegment`, runs it, and writes
+
+* ``DIR/<id>.seg``: one integer label per face of the shape's *file* (file face order, the
+  format of :func:`fmapflow.evaluation.datasets.read_seg`); label g is group g of
+  ``coseg.json``, the same part on every shape.  Faces removed by cleaning (zero area)
+  get -1 (and so does every face of a shape that contains no group).
+* ``DIR/coseg.json``: the groups (latent function indices), the groups present on each
+  shape, per-shape label counts (file faces), energies and timings.
+* ``DIR/coseg.png``: a gallery of up to :data:`GALLERY_SHAPES` shapes coloured by label.
+
+Face indicator coefficients.  The store keeps each shape's basis ``Phi`` at the vertices of
+the cleaned mesh (see :mod:`fmapflow.apps.explore`).  The indicator of face p is, as in
+:func:`fmapflow.apps.explore.load_region`, the fraction of the lumped area ``a_v`` around
+each vertex that lies in p: ``u_v = (|p| / 3) / a_v`` at p's three corners, 0 elsewhere.  Its
+area-weighted least-squares fit is
+
+    g_p = (Phi^T A Phi)^+ Phi^T A u = (|p| / 3) (Phi^T A Phi)^+ (Phi_a + Phi_b + Phi_c),
+
+i.e. the mean of the three corner rows times the inverse Gram matrix (the identity for a
+mass-orthonormal mesh basis), up to a scale that :func:`cosegment` normalizes away.  All
+faces at once: one (F, K) x (K, K) product.
+
+``shapes=N`` limits the MRFs to the first N shapes of the network (for speed): the groups
+still come from the whole network (the other shapes take part with one dummy face each, so
+the merging of (14) sees every shape), and the labels of the N shapes are those a full run
+gives.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import FmapflowError, InputError
+from .explore import _shape_path, _store
+
+__all__ = ["GALLERY_SHAPES", "shape_coseg_inputs", "cosegment_run", "write_cosegmentation",
+           "render_labels"]
+
+GALLERY_SHAPES = 12
+
+
+def shape_coseg_inputs(st, shape_id: str) -> dict[str, Any]:
+    """Inputs of :func:`cosegment` for one shape of a run, from its stored basis and mesh.
+
+    Returns
+    -------
+    dict
+        ``coeffs`` (F, K) face indicator coefficients, ``edges`` (E, 2) and ``weights`` (E,)
+        from :func:`fmapflow.apps.coseg.face_adjacency`, the cleaned mesh ``vertices`` /
+        ``faces``, ``source_face_ids`` (or None) and ``n_file_faces``.
+    """
+    from ..geometry import load_shape
+    from ..geometry.mesh import _read_trimesh
+    from ..workflow.access import _locate
+    from ..workflow.tasks import stored_basis
+    from .coseg import face_adjacency
+
+    _, grp, pos = _locate(st, shape_id)
+    basis = stored_basis(st, grp, pos)
+    path = _shape_path(st, shape_id)
+    try:
+        shape = load_shape(path, shape_id=str(shape_id))
+    except FmapflowError as exc:
+        raise InputError(f"shape {shape_id!r}: cannot reload its mesh: {exc}") from None
+    if shape.n_vertices != basis.evecs.shape[0]:
+        raise InputError(
+            f"shape {shape_id!r}: {path} has {shape.n_vertices} vertices after cleaning but "
+            f"the store has {basis.evecs.shape[0]}: the file changed since the run")
+    V, F = np.asarray(shape.vertices), np.asarray(shape.faces)
+    Phi = basis.evecs
+    fa = np.asarray(shape.face_areas, dtype=float)
+    a = np.bincount(F.ravel(), weights=np.repeat(fa / 3.0, 3), minlength=shape.n_vertices)
+    gram = Phi.T @ (a[:, None] * Phi)
+    corner_mean = Phi[F].mean(axis=1)  # (F, K)
+    coeffs = corner_mean @ np.linalg.pinv(gram, rcond=1e-10, hermitian=True)
+    edges, weights = face_adjacency(V, F)
+    if shape.source_face_ids is None:
+        n_file = shape.n_faces
+    else:  # the loaded triangle list, trailing removed faces included
+        n_file = int(len(_read_trimesh(Path(path)).faces))
+    return {"coeffs": coeffs, "edges": edges, "weights": weights, "vertices": V, "faces": F,
+            "source_face_ids": shape.source_face_ids, "n_file_faces": n_file}
+
+
+def _file_labels(labels: np.ndarray, inp: dict) -> np.ndarray:
+    """Labels of the cleaned faces -> one label per file face (-1 for removed faces).
+
+    The inverse direction of :meth:`fmapflow.geometry.Shape.map_face_values`."""
+    src = inp["source_face_ids"]
+    if src is None:
+        return np.asarray(labels, dtype=np.int64)
+    out = np.full(int(inp["n_file_faces"]), -1, dtype=np.int64)
+    out[np.asarray(src, dtype=np.int64)] = labels
+    return out
+
+
+def cosegment_run(store, *, threshold: float = 0.9, smoothness: float = 1.0,
+                  shapes: int | None = None, backend: str = "auto") -> dict[str, Any]:
+    """Co-segment the shapes of a finished run (module docstring).
+
+    Returns
+    -------
+    dict
+        ``ids`` (the shapes segmented), ``result`` (the :class:`CosegResult`, rows of the
+        segmented shapes only), ``inputs`` ({id: shape_coseg_inputs}), ``file_labels``
+        ({id: int array, one per file face}), ``all_ids`` (every shape of the network) and
+        ``seconds``.
+    """
+    from ..workflow.access import open_network
+    from .coseg import cosegment
+
+    if shapes is not None and (isinstance(shapes, bool) or int(shapes) < 1):
+        raise InputError(f"shapes must be a positive integer, got {shapes!r}")
+    t0 = time.perf_counter()
+    st = _store(store)
+    if "shapes" not in st.meta:
+        raise InputError(f"{st.path}: the run has not got past the scan; rerun it")
+    net = open_network(st, verify=False)
+    all_ids = [str(s) for s in net.shape_ids]
+    n_use = len(all_ids) if shapes is None else min(int(shapes), len(all_ids))
+    ids = all_ids[:n_use]
+    t1 = time.perf_counter()
+    inputs = {sid: shape_coseg_inputs(st, sid) for sid in ids}
+    t2 = time.perf_counter()
+    ks = np.asarray(net.basis_sizes)
+    coeffs, adj, wts = [], [], []
+    for s, sid in enumerate(all_ids):
+        if sid in inputs:
+            coeffs.append(inputs[sid]["coeffs"])
+            adj.append(inputs[sid]["edges"])
+            wts.append(inputs[sid]["weights"])
+        else:  # takes part in the grouping only: one dummy face, no edges
+            dummy = np.zeros((1, int(ks[s])))
+            dummy[0, 0] = 1.0
+            coeffs.append(dummy)
+            adj.append(np.zeros((0, 2), dtype=np.int64))
+            wts.append(np.zeros(0))
+    try:
+        res = cosegment(net, coeffs, adj, wts, threshold=threshold, smoothness=smoothness,
+                        backend=backend)
+    except ValueError as exc:
+        raise InputError(f"co-segmentation failed: {exc}") from None
+    t3 = time.perf_counter()
+    file_labels = {sid: _file_labels(res.labels[s], inputs[sid]) for s, sid in enumerate(ids)}
+    return {
+        "ids": ids, "all_ids": all_ids, "result": res, "inputs": inputs,
+        "file_labels": file_labels,
+        "seconds": {"open": t1 - t0, "inputs": t2 - t1, "cosegment": t3 - t2},
+    }
+
+
+def _palette(n: int) -> np.ndarray:
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab10" if n <= 10 else "tab20"]
+    return np.array([cmap(k % cmap.N)[:3] for k in range(max(n, 1))])
+
+
+def render_labels(meshes, labels, titles, path, *, n_labels: int, ncols: int | None = None,
+                  suptitle: str | None = None, panel: float = 2.6, dpi: int = 100,
+                  max_faces: int | None = None, seed: int = 0) -> Path:
+    """A gallery of meshes with every face coloured by its label (-1: grey).
+
+    Like :func:`fmapflow.apps.render.render_gallery` (same view, shading and face
+    subsampling), with a categorical palette instead of one highlight colour."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from . import render as R
+
+    if not meshes:
+        raise InputError("render_labels: no meshes")
+    max_faces = R.MAX_FACES if max_faces is None else int(max_faces)
+    pal = _palette(n_labels)
+    n = len(meshes)
+    ncols = min(n, 4) if ncols is None else max(1, min(int(ncols), n))
+    nrows = (n + ncols - 1) // ncols
+    head = 0.5 if suptitle else 0.0
+    height = panel * nrows + head
+    fig = R._figure(panel * ncols, height, dpi)
+    for k, ((V, F), lab, title) in enumerate(zip(meshes, labels, titles, strict=True)):
+        V, F = R._mesh_arrays((V, F))
+        lab = np.asarray(lab, dtype=np.int64)
+        if lab.shape != (len(F),):
+            raise InputError(f"{title}: {lab.size} labels for {len(F)} faces")
+        ax = fig.add_subplot(nrows, ncols, k + 1, projection="3d")
+        keep = R._subsample(len(F), None, max_faces, seed + k)
+        Fk, lk = F[keep], lab[keep]
+        P = V[:, [0, 2, 1]] * np.array([1.0, -1.0, 1.0])  # +Y up, as render.py
+        tri = P[Fk]
+        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+        shade = 0.35 + 0.65 * np.abs(nrm @ R._LIGHT)
+        col = np.where((lk >= 0)[:, None], pal[np.clip(lk, 0, len(pal) - 1)], R._BASE)
+        col = np.clip(col * shade[:, None], 0, 1)
+        lw = 0.0 if len(keep) == len(F) else 0.6
+        ax.add_collection3d(Poly3DCollection(tri, facecolors=col,
+                                             edgecolors=col if lw else "none", linewidths=lw))
+        lo, hi = P.min(axis=0), P.max(axis=0)
+        c, r = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-9)
+        ax.set_xlim(c[0] - r, c[0] + r)
+        ax.set_ylim(c[1] - r, c[1] + r)
+        ax.set_zlim(c[2] - r, c[2] + r)
+        ax.set_box_aspect((1, 1, 1))
+        ax.view_init(elev=20.0, azim=-60.0)
+        ax.set_axis_off()
+        ax.set_title(str(title), fontsize=8)
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=10)
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01,
+                        top=1 - (head + 0.25) / height if suptitle else 0.97,
+                        wspace=0.02, hspace=0.12)
+    return R._save(fig, path)
+
+
+def write_cosegmentation(store, *, out, threshold: float = 0.9, smoothness: float = 1.0,
+                         shapes: int | None = None, plot: bool = True,
+                         backend: str = "auto") -> dict[str, Any]:
+    """:func:`cosegment_run`, then ``out/<id>.seg``, ``out/coseg.json`` and (``plot``)
+    ``out/coseg.png``.  Returns the JSON written."""
+    run = cosegment_run(store, threshold=threshold, smoothness=smoothness, shapes=shapes,
+                        backend=backend)
+    res, ids = run["result"], run["ids"]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    for sid in ids:
+        lab = run["file_labels"][sid]
+        (out / f"{sid}.seg").write_text("".join(f"{int(v)}\n" for v in lab))
+    G = len(res.groups)
+    counts = {}
+    for sid in ids:
+        v, c = np.unique(run["file_labels"][sid], return_counts=True)
+        counts[sid] = {str(int(a)): int(b) for a, b in zip(v, c, strict=True)}
+    doc: dict[str, Any] = {
+        "store": str(_store(store).path), "threshold": float(threshold),
+        "smoothness": float(smoothness), "n_shapes": len(run["all_ids"]),
+        "segmented": ids,
+        "groups": [[int(x) for x in g] for g in res.groups],
+        "n_groups": G,
+        "presence": {sid: [int(g) for g in np.flatnonzero(res.presence[s])]
+                     for s, sid in enumerate(run["all_ids"])},
+        "label_counts": counts,
+        "energies": {sid: float(res.energies[s]) for s, sid in enumerate(ids)},
+        "seg_files": [str(out / f"{sid}.seg") for sid in ids],
+        "seconds": dict(run["seconds"]),
+    }
+    doc["seconds"]["write"] = time.perf_counter() - t0
+    if plot:
+        t1 = time.perf_counter()
+        shown = ids[:GALLERY_SHAPES]
+        inp = run["inputs"]
+        cleaned = [res.labels[ids.index(sid)] for sid in shown]
+        render_labels(
+            [(inp[sid]["vertices"], inp[sid]["faces"]) for sid in shown], cleaned,
+            [f"{sid}  ({len(np.unique(lab[lab >= 0]))} parts)"
+             for sid, lab in zip(shown, cleaned, strict=True)],
+            out / "coseg.png", n_labels=G,
+            suptitle=f"co-segmentation: {G} groups over {len(run['all_ids'])} shapes "
+                     f"(threshold {threshold:g}, smoothness {smoothness:g})",
+        )
+        doc["figure"] = str(out / "coseg.png")
+        doc["seconds"]["render"] = time.perf_counter() - t1
+    (out / "coseg.json").write_text(json.dumps(doc, indent=2))
+    return doc

@@ -1,0 +1,97 @@
+"""`fmapflow coseg` on a run store: fmapflow.apps.coseg_io and the CLI subcommand."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fmapflow.cli import main
+from fmapflow.config import Config
+from fmapflow.evaluation.datasets import read_seg
+from fmapflow.geometry.mesh import _read_trimesh
+from fmapflow.workflow.store import RunStore
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> tuple[Path, Path, list[str]]:
+    from fmapflow.synth.collection import write_collection
+    from fmapflow.workflow import run_collection
+
+    root = tmp_path_factory.mktemp("coseg_io")
+    write_collection(root / "coll", family="chairs", count=6, seed=0)
+    store = root / "run.zarr"
+    summary = run_collection(root / "coll" / "shapes", store,
+                             config=Config(levels=1, basis_size=20, samples=40), workers=1)
+    assert summary["finished"]
+    return store, root / "coll", list(RunStore(store).meta["shapes"]["ids"])
+
+
+@pytest.fixture(scope="module")
+def segmented(run, tmp_path_factory) -> Path:
+    store, _, _ = run
+    out = tmp_path_factory.mktemp("coseg_out") / "seg"
+    assert main(["-q", "coseg", "--store", str(store), "--out", str(out)]) == 0
+    return out
+
+
+def test_one_seg_per_shape_with_one_label_per_file_face(run, segmented):
+    _, coll, ids = run
+    doc = json.loads((segmented / "coseg.json").read_text())
+    assert sorted(doc["segmented"]) == sorted(ids)
+    G = doc["n_groups"]
+    assert G == len(doc["groups"]) >= 2
+    for sid in ids:
+        lab = read_seg(segmented / f"{sid}.seg")
+        n_file = len(_read_trimesh(coll / "shapes" / f"{sid}.obj").faces)
+        assert lab.shape == (n_file,)
+        assert lab.size == read_seg(coll / "labels" / f"{sid}.seg").size
+        used = set(np.unique(lab).tolist()) - {-1}
+        assert used and used <= set(doc["presence"][sid]) <= set(range(G))
+        assert doc["label_counts"][sid] == {str(k): int((lab == k).sum())
+                                            for k in np.unique(lab)}
+
+
+def test_labels_are_consistent_ids_across_shapes(run, segmented):
+    _, _, ids = run
+    doc = json.loads((segmented / "coseg.json").read_text())
+    per = [set(np.unique(read_seg(segmented / f"{s}.seg")).tolist()) - {-1} for s in ids]
+    union = set().union(*per)
+    assert union <= set(range(doc["n_groups"]))  # one label space for the collection
+    assert set.intersection(*per)  # some part is found, with the same label, on every shape
+    # groups are disjoint sets of latent functions
+    flat = [x for g in doc["groups"] for x in g]
+    assert len(flat) == len(set(flat))
+
+
+def test_json_and_png(segmented):
+    doc = json.loads((segmented / "coseg.json").read_text())
+    for key in ("groups", "presence", "label_counts", "energies", "seconds"):
+        assert key in doc
+    png = segmented / "coseg.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert png.stat().st_size > 10_000
+
+
+def test_shape_limit_keeps_the_full_run_labels(run, segmented, tmp_path):
+    store, _, _ = run
+    doc = json.loads((segmented / "coseg.json").read_text())
+    out = tmp_path / "two"
+    assert main(["-q", "coseg", "--store", str(store), "--out", str(out), "--shapes", "2",
+                 "--no-plot"]) == 0
+    small = json.loads((out / "coseg.json").read_text())
+    assert small["segmented"] == doc["segmented"][:2] and not (out / "coseg.png").exists()
+    assert small["groups"] == doc["groups"]
+    for sid in small["segmented"]:
+        np.testing.assert_array_equal(read_seg(out / f"{sid}.seg"),
+                                      read_seg(segmented / f"{sid}.seg"))
+
+
+def test_bad_store_exits_1(tmp_path):
+    assert main(["-q", "coseg", "--store", str(tmp_path / "nope.zarr"),
+                 "--out", str(tmp_path / "o")]) == 1
+    (tmp_path / "junk").mkdir()
+    assert main(["-q", "coseg", "--store", str(tmp_path / "junk"),
+                 "--out", str(tmp_path / "o")]) == 1
