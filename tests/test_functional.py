@@ -39,6 +39,19 @@ def test_points_without_counterpart_map_to_zero():
     assert np.all(D[:, :3] == 0) and np.all(np.linalg.norm(D[:, 3:], axis=0) > 0)
 
 
+def test_dropped_matches_are_left_out():
+    g, s, b = _chair_and_basis()
+    verts = np.random.default_rng(1).choice(s.n_vertices, 40, replace=False)
+    img = verts.copy()
+    img[:5] = -1
+    C, D = point_correspondences(b, b, verts, img, missing="drop")
+    assert not C[:, :5].any() and not D[:, :5].any()
+    # exactly the correspondences of the kept matches alone
+    C2, D2 = point_correspondences(b, b, verts[5:], img[5:])
+    np.testing.assert_allclose(C[:, 5:], C2, atol=1e-12)
+    np.testing.assert_allclose(D[:, 5:], D2, atol=1e-12)
+
+
 def test_part_correspondences_between_two_chairs():
     ga, sa, ba = _chair_and_basis(0)
     gb, sb, bb = _chair_and_basis(1)

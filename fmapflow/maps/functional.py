@@ -23,6 +23,7 @@ def point_correspondences(
     *,
     smoothing: float = 1.0,
     normalize: bool = True,
+    missing: str = "zero",
 ) -> tuple[np.ndarray, np.ndarray]:
     """(C, D) from matched vertices: heat-smoothed point indicators on both shapes.
 
@@ -41,6 +42,10 @@ def point_correspondences(
         :func:`fmapflow.geometry.basis.vertex_functions`.
     normalize : bool
         Apply the paper's normalization (equal column norms of C, sigma_max(C) = 1).
+    missing : {"zero", "drop"}
+        What ``dst_vertices == -1`` means: ``"zero"`` (default), the point has no
+        counterpart and maps to the zero function (D column zero); ``"drop"``, the match is
+        unreliable and left out (zero columns in C and D, an exact no-op of (7)).
 
     Returns
     -------
@@ -54,10 +59,14 @@ def point_correspondences(
             f"src_vertices {src_vertices.shape} and dst_vertices {dst_vertices.shape} must be "
             "1-D of equal length"
         )
+    if missing not in ("zero", "drop"):
+        raise ValueError(f"missing must be 'zero' or 'drop', got {missing!r}")
     C = vertex_functions(basis_src, src_vertices, smoothing=smoothing)
     D = np.zeros((basis_dst.K, src_vertices.size))
     ok = dst_vertices >= 0
     D[:, ok] = vertex_functions(basis_dst, dst_vertices[ok], smoothing=smoothing)
+    if missing == "drop":
+        C[:, ~ok] = 0.0
     return normalize_correspondences(C, D) if normalize else (C, D)
 
 

@@ -25,7 +25,7 @@ from ..errors import FmapflowError, ShapeError
 from ..geometry import compute_basis, load_shape, sample_vertices
 from ..geometry.descriptors import d2_descriptor
 from ..log import get_logger
-from ..maps.correspondence import normalize_correspondences
+from ..maps.functional import point_correspondences
 from ..network.data import PairCorrespondences
 from ..network.latent import extract_latent
 from ..network.recovery import recover_maps
@@ -151,24 +151,12 @@ def stored_basis(store: RunStore, group: int, position: int) -> StoredBasis:
     return StoredBasis(evecs=np.asarray(ev, dtype=np.float64), evals=np.asarray(evals))
 
 
-def _heat_columns(basis, ids: np.ndarray) -> np.ndarray:
-    """Heat-smoothed point indicators (see :func:`fmapflow.geometry.basis.vertex_functions`)."""
-    t = 1.0 / basis.evals[-1] if basis.evals[-1] > 0 else 0.0
-    return np.exp(-t * basis.evals)[:, None] * basis.evecs[ids].T
-
-
 def _pair_cd(basis_i, basis_j, src: np.ndarray, dst: np.ndarray, *, drop: bool = True):
-    """(C, D) of matched samples.  ``dst == -1``: with ``drop`` (the default) the
-    correspondence is left out (zero columns in C and D: the round-trip filter marks
-    *unreliable* matches, which must not become "maps to zero" constraints); without it
-    the point has no counterpart and maps to the zero function."""
-    C = _heat_columns(basis_i, src)
-    D = np.zeros((basis_j.K, src.size))
-    ok = dst >= 0
-    D[:, ok] = _heat_columns(basis_j, dst[ok])
-    if drop:
-        C[:, ~ok] = 0.0
-    return normalize_correspondences(C, D)
+    """(C, D) of matched samples (:func:`~fmapflow.maps.functional.point_correspondences`).
+    ``dst == -1``: with ``drop`` (the default) the correspondence is left out: the
+    round-trip filter marks *unreliable* matches, which must not become "maps to zero"
+    constraints; without it the point has no counterpart and maps to the zero function."""
+    return point_correspondences(basis_i, basis_j, src, dst, missing="drop" if drop else "zero")
 
 
 # -- stage 1: level-1 groups of shapes --------------------------------------------------
@@ -379,20 +367,6 @@ def _representatives(store: RunStore, level: int, group: int, cfg: Config) -> li
     pool = [s for g in h["levels"][level - 1][group]
             for s in _representatives(store, level - 1, g, cfg)]
     return [pool[k] for k in _choose(len(pool), _reps_count(cfg), [cfg.seed, level, group])]
-
-
-def _rep_shape(store: RunStore, group: int, shape: int):
-    """The cleaned mesh of a representative shape of a level-1 group."""
-    from ..geometry.mesh import shape_from_arrays
-
-    node = level_path(1, group)
-    d = store.read(node, "members", "reps", "rep_offsets")
-    pos = int(np.flatnonzero(d["members"] == shape)[0])
-    k = int(np.flatnonzero(d["reps"] == pos)[0])
-    (v0, f0), (v1, f1) = d["rep_offsets"][k], d["rep_offsets"][k + 1]
-    V = store.root[f"{node}/rep_vertices"][int(v0): int(v1)]
-    F = store.root[f"{node}/rep_faces"][int(f0): int(f1)]
-    return shape_from_arrays(V, F, shape_id=store.meta["shapes"]["ids"][shape]), pos
 
 
 class _Level1Cache:
