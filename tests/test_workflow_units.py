@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from fmapflow.workflow.tasks import _contract, keep_member_spaces
+from fmapflow.network.grouping import latent_graph
+from fmapflow.workflow.tasks import _contract, init_tasks, keep_member_spaces
 
 
 def test_contract_clips_singular_values_at_one():
@@ -42,3 +43,15 @@ def test_member_spaces_are_kept_whole():
     assert not out[1, L:].any() and not out[0, L + 1:].any() and not out[2, L:L + 1].any()
     # directions already well represented are untouched
     np.testing.assert_array_equal(out[:, :L], Y)
+
+
+def test_init_tasks_cover_every_edge_once():
+    rng = np.random.default_rng(0)
+    edges = latent_graph(rng.random((25, 8)), graph="knn", k=4)
+    tasks = init_tasks(edges)
+    got = [(a, b) for a, bs in tasks.items() for b in bs]
+    # every unordered edge of the (symmetric) graph exactly once, owned by its smaller end
+    want = sorted({(min(a, b), max(a, b)) for a, b in edges.tolist()})
+    assert sorted(got) == want
+    assert len(got) == len(edges) // 2
+    assert all(a < b for a, b in got)

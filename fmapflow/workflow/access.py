@@ -14,7 +14,7 @@ from ..errors import InputError
 from ..maps.pointmap import fmap_to_pointmap
 from ..network.mapnet import MapNetwork
 from .store import RunStore, init_path, level_path, network_path
-from .tasks import stored_basis
+from .tasks import init_tasks, stored_basis
 
 __all__ = ["open_network", "run_status", "transfer_vertices"]
 
@@ -178,8 +178,7 @@ def run_status(store: str | Path, *, verify: bool = False) -> dict[str, Any]:
     for lvl in range(1, len(h["levels"])):
         nodes = []
         for G in range(len(h["levels"][lvl])):
-            srcs = sorted({a for a, _ in h["edges"][lvl][G]})
-            nodes += [init_path(lvl + 1, G, a) for a in srcs]
+            nodes += [init_path(lvl + 1, G, a) for a in init_tasks(h["edges"][lvl][G])]
         count(f"init {lvl + 1}", nodes)
         count(f"level {lvl + 1}", [level_path(lvl + 1, G) for G in range(len(h["levels"][lvl]))])
     count("compose", [network_path(b) for b in _network_batches(st)])

@@ -295,13 +295,11 @@ def _run(client, st: RunStore, ids, paths, cfg: Config) -> dict[str, Any]:
     for lvl in range(1, h.depth):
         current = []
         for G, members in enumerate(h.levels[lvl]):
-            nbrs: dict[int, list[int]] = {}
-            for a, b in h.edges[lvl][G]:
-                nbrs.setdefault(a, []).append(b)
+            nbrs = tasks.init_tasks(h.edges[lvl][G])
             inits = [
                 # after every member of G: the maps are padded to the largest member
                 submit(f"init {lvl + 1}", tasks.interlatent_task, store_path, lvl + 1, G, a,
-                       sorted(nb), cfgd, *[below[m] for m in members],
+                       nb, cfgd, *[below[m] for m in members],
                        key=f"init-{lvl + 1}-{G}-{a}")
                 for a, nb in sorted(nbrs.items())
             ]

@@ -16,7 +16,7 @@ Layout (Zarr v3 directory store; ``N`` shapes, ``K`` basis size, ``m`` samples):
           Y, Y_pinv             (n, L_g, K), (n, K, L_g) latent maps Y_{i,g}, Y_{i,g}^+
           _done/                completion marker (attrs: digests, stats)
       levels/<l>/<G>/           an upper-level group (latent spaces of level l-1)
-          init/<k>/             inter-latent initial maps (12) from member k [task init-l-G-k]
+          init/<k>/             maps (12) of edges {k, l}, l > k, both ways [task init-l-G-k]
               edges             (e, 2) int64 member positions (k, l)
               X                 (e, Lmax, Lmax) float64, padded
               _done/

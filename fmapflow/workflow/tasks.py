@@ -69,6 +69,13 @@ def _contract(X: np.ndarray) -> np.ndarray:
 # (3e-4: 200 iterations, 0.2 %).
 UPPER_LEVEL_TOL = 1e-3
 
+# Stopping tolerances of (7) on level-1 groups and of (8) at every level.  On a group of
+# 30 generated chairs, 1e-3 instead of the solvers' default 1e-4 halved the ADMM iterations
+# (70 -> 35) and the Gauss-Newton steps (50 -> 21) and changed the fraction of points
+# within 0.10 by less than 0.002 (benchmarks/bench_multilevel.py measures the full run).
+LEVEL1_TOL = 1e-3
+EXTRACTION_TOL = 1e-3
+
 # Directions of a member's latent space that the upper level maps with less gain than
 # this get a latent function of their own (see keep_member_spaces).
 KEEP_WEAK = 0.5
@@ -294,9 +301,10 @@ def solve_shape_group(
             pairs, np.stack(Cs), np.stack(Ds), basis_sizes=np.full(n, K), source=node
         )
         t2 = time.perf_counter()
-        rec = recover_maps(corr)
+        rec = recover_maps(corr, tol=LEVEL1_TOL)
         t3 = time.perf_counter()
-        lat = extract_latent(rec.X, corr.basis_sizes, sigma_cut=cfg.sigma_cut, mu=cfg.mu)
+        lat = extract_latent(rec.X, corr.basis_sizes, sigma_cut=cfg.sigma_cut, mu=cfg.mu,
+                             tol=EXTRACTION_TOL)
         t4 = time.perf_counter()
         Y, Yp = lat.Y, lat.Y_pinv
         stats = {
@@ -469,14 +477,26 @@ def _group_of_shape(store: RunStore) -> dict[int, int]:
 
 
 # -- upper levels: (12) and the latent-space solve --------------------------------------
+def init_tasks(edges) -> dict[int, list[int]]:
+    """Inter-latent work of an upper-level group by task: member ``a`` -> the partners
+    ``b > a`` of its edges.  Each unordered edge is one task's, which solves (12) in both
+    directions from the same matched shape pairs."""
+    out: dict[int, set[int]] = {}
+    for a, b in edges:
+        a, b = int(a), int(b)
+        if a != b:
+            out.setdefault(min(a, b), set()).add(max(a, b))
+    return {a: sorted(bs) for a, bs in sorted(out.items())}
+
+
 def interlatent_task(
     store_path: str, level: int, group: int, member: int, neighbors: list[int], config: dict,
     *deps: Any,
 ) -> dict[str, Any]:
-    """Inter-latent initial maps (12) from member ``member`` of an upper-level group to each
-    of its ``neighbors`` (positions in the group's member list), over
-    ``config.interlatent_pairs`` random shape pairs each.  Writes
-    ``levels/<level>/<group>/init/<member>``."""
+    """Inter-latent initial maps (12) between member ``member`` of an upper-level group and
+    each of its ``neighbors`` (positions in the group's member list, see :func:`init_tasks`),
+    in both directions, from ``config.interlatent_pairs`` random shape pairs per edge
+    matched once.  Writes ``levels/<level>/<group>/init/<member>``."""
     from ..maps.initial import match_samples, prepare_matching
     from ..network.interlatent import interlatent_map
 
@@ -507,16 +527,20 @@ def interlatent_task(
 
     def side(pos: int):
         reps = _representatives(store, level - 1, int(sub_groups[pos]), cfg)
-        ids_, Y_, Yp_ = composed_maps(store, level - 1, int(sub_groups[pos]), reps)
-        return ids_, Y_, Yp_
+        return composed_maps(store, level - 1, int(sub_groups[pos]), reps)
 
-    src_ids, src_Y, _ = side(member)
-    pick_src = np.arange(len(src_ids))
+    def solve(A, B, Dm):
+        res = interlatent_map(np.stack(A), np.stack(B), np.stack(Dm), tol=INTERLATENT_TOL)
+        X = np.zeros((Lmax, Lmax))
+        X[: res.X.shape[0], : res.X.shape[1]] = _contract(res.X)
+        return X, res
+
+    src_ids, src_Y, src_Yp = side(member)
     Lmax = int(_member_dims(store, level, group).max())
     X_out, edges, stats = [], [], []
     for nb in neighbors:
-        dst_ids, _, dst_Yp = side(nb)
-        pp = [(a, b) for a in pick_src for b in range(len(dst_ids))]
+        dst_ids, dst_Y, dst_Yp = side(nb)
+        pp = [(a, b) for a in range(len(src_ids)) for b in range(len(dst_ids))]
         if len(pp) > cfg.interlatent_pairs:
             sel = rng.choice(len(pp), cfg.interlatent_pairs, replace=False)
             pp = [pp[k] for k in np.sort(sel)]
@@ -528,22 +552,34 @@ def interlatent_task(
         t1 = time.perf_counter()
         matches = match_samples([d[2] for d in data], pairs)
         t_match = time.perf_counter() - t1
-        A, B, Dm = [], [], []
+        fwd: tuple[list, list, list] = ([], [], [])
+        bwd: tuple[list, list, list] = ([], [], [])
         for (a, b), (li, lj), img in zip(pp, pairs, matches, strict=True):
             bi, smp_i, _ = data[li]
             bj, _, _ = data[lj]
-            C, D = _pair_cd(bi, bj, smp_i, np.asarray(img))
-            A.append(dst_Yp[b])            # (K, L_nb)
-            B.append(src_Y[a] @ C)          # (L_member, m)
-            Dm.append(D)
-        res = interlatent_map(np.stack(A), np.stack(B), np.stack(Dm), tol=INTERLATENT_TOL)
-        X = np.zeros((Lmax, Lmax))
-        X[: res.X.shape[0], : res.X.shape[1]] = _contract(res.X)
-        X_out.append(X)
-        edges.append((member, nb))
-        stats.append({"neighbor": nb, "objective": res.objective,
-                      "iterations": res.iterations, "match_seconds": t_match,
-                      "solve_seconds": res.seconds})
+            img = np.asarray(img)
+            keep = img >= 0  # unreliable matches are left out in both directions
+            if not keep.any():
+                continue
+            src_pts, dst_pts = np.asarray(smp_i)[keep], img[keep]
+            C, D = point_correspondences(bi, bj, src_pts, dst_pts)
+            fwd[0].append(dst_Yp[b])       # (K, L_nb)
+            fwd[1].append(src_Y[a] @ C)     # (L_member, m)
+            fwd[2].append(D)
+            C, D = point_correspondences(bj, bi, dst_pts, src_pts)
+            bwd[0].append(src_Yp[a])
+            bwd[1].append(dst_Y[b] @ C)
+            bwd[2].append(D)
+        for edge, (A, B, Dm) in (((member, nb), fwd), ((nb, member), bwd)):
+            m_max = max(x.shape[1] for x in Dm)
+            B = [np.pad(x, ((0, 0), (0, m_max - x.shape[1]))) for x in B]
+            Dm = [np.pad(x, ((0, 0), (0, m_max - x.shape[1]))) for x in Dm]
+            X, res = solve(A, B, Dm)
+            X_out.append(X)
+            edges.append(edge)
+            stats.append({"edge": list(edge), "objective": res.objective,
+                          "iterations": res.iterations, "match_seconds": t_match / 2,
+                          "solve_seconds": res.seconds})
     summary = {"level": level, "group": group, "member": member, "edges": len(edges),
                "seconds": time.perf_counter() - t0, "worker": _worker_name(), "stats": stats}
     store.write_node(
@@ -628,7 +664,7 @@ def solve_latent_group(
         stats: dict[str, Any] = {"pairs": 0}
     else:
         pairs, Cs, Ds = [], [], []
-        for k in range(n):
+        for k in init_tasks(h["edges"][level - 1][group]):
             d = store.read(init_path(level, group, k), "edges", "X")
             for (a, b), X in zip(d["edges"], d["X"], strict=True):
                 pairs.append((int(a), int(b)))
@@ -643,7 +679,8 @@ def solve_latent_group(
         t1 = time.perf_counter()
         rec = recover_maps(corr, tol=UPPER_LEVEL_TOL)
         t2 = time.perf_counter()
-        lat = extract_latent(rec.X, corr.basis_sizes, sigma_cut=cfg.sigma_cut, mu=cfg.mu)
+        lat = extract_latent(rec.X, corr.basis_sizes, sigma_cut=cfg.sigma_cut, mu=cfg.mu,
+                             tol=EXTRACTION_TOL)
         t3 = time.perf_counter()
         Y, Yp, added = keep_member_spaces(lat.Y, dims)
         stats = {"pairs": len(pairs), "recovery_seconds": t2 - t1,
