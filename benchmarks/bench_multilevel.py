@@ -14,7 +14,11 @@ fresh store, and reports
   the same run),
 
 and writes them as JSON.  ``--speedup`` runs the same collection with 1 and with
-``--workers`` workers (two fresh stores) and reports the ratio.
+``--workers`` workers (two fresh stores) and reports the ratio, next to the machine's own
+ceiling measured in the same invocation: the throughput of ``--workers`` processes running
+the same CPU-bound kernel (kNN bases of a few chairs) at once against one process alone.
+On a box whose CPUs are hyperthreads of fewer cores that ceiling is well below the CPU
+count, and no scheduler can beat it.
 
 Examples::
 
@@ -54,6 +58,34 @@ def _peak_rss_mib() -> float:
 def _du_mib(path: Path) -> float:
     out = subprocess.run(["du", "-sk", str(path)], capture_output=True, text=True, check=True)
     return int(out.stdout.split()[0]) / 1024.0
+
+
+def _basis_kernel(paths: list[str]) -> float:
+    from fmapflow.geometry import compute_basis, load_shape
+
+    shapes = [load_shape(p) for p in paths]
+    t0 = time.perf_counter()
+    for sh in shapes:
+        compute_basis(sh, k=30)
+    return time.perf_counter() - t0
+
+
+def scaling_ceiling(shapes_dir: Path, workers: int, n: int = 8) -> dict:
+    """Throughput of ``workers`` concurrent processes on one fixed kernel, relative to
+    one process: the best speed-up this machine allows a CPU-bound workload."""
+    import multiprocessing as mp
+
+    paths = [str(p) for p in sorted(shapes_dir.iterdir())[:n]]
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers) as pool:
+        pool.map(_basis_kernel, [paths[:1]] * workers)  # warm-up: imports
+        single = pool.apply(_basis_kernel, (paths,))
+        t0 = time.perf_counter()
+        each = pool.map(_basis_kernel, [paths] * workers)
+        wall = time.perf_counter() - t0
+    return {"kernel": f"compute_basis on {len(paths)} chairs", "single_seconds": single,
+            "concurrent_seconds": each, "concurrent_wall": wall,
+            "ceiling": workers * single / wall}
 
 
 def one_run(shapes: Path, store: Path, workers: int, cfg: Config, memory_limit: str,
@@ -110,6 +142,11 @@ def main() -> None:
     cfg = Config(group_size=args.group_size, levels=args.levels, pair_knn=args.pair_knn,
                  latent_knn=args.latent_knn)
     runs = []
+    ceiling = None
+    if args.speedup:
+        ceiling = scaling_ceiling(coll / "shapes", args.workers)
+        print(f"machine ceiling for {args.workers} processes: {ceiling['ceiling']:.2f}x",
+              flush=True)
     counts = [1, args.workers] if args.speedup else [args.workers]
     for w in counts:
         store = work / f"run-{args.count}-w{w}.zarr"
@@ -138,7 +175,12 @@ def main() -> None:
     }
     if args.speedup:
         result["speedup"] = runs[0]["wall_seconds"] / runs[1]["wall_seconds"]
-        print(f"speed-up 1 -> {args.workers} workers: {result['speedup']:.2f}x")
+        result["machine_ceiling"] = ceiling
+        again = scaling_ceiling(coll / "shapes", args.workers)  # after: the box may drift
+        result["machine_ceiling_after"] = again
+        print(f"speed-up 1 -> {args.workers} workers: {result['speedup']:.2f}x "
+              f"(machine ceiling {ceiling['ceiling']:.2f}x before, "
+              f"{again['ceiling']:.2f}x after)")
     out = Path(args.out) if args.out else RESULTS / f"multilevel_{args.count}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))

@@ -385,7 +385,7 @@ def _round_robin(L: int) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def joint_diagonalize(
-    A: np.ndarray, *, tol: float = 1e-12, max_sweeps: int = 100, warm_start: bool = True
+    A: np.ndarray, *, tol: float = 1e-6, max_sweeps: int = 100, warm_start: bool = True
 ) -> tuple[np.ndarray, int]:
     """Orthogonal joint approximate diagonalization of symmetric matrices (Jacobi rotations).
 
@@ -400,7 +400,10 @@ def joint_diagonalize(
     A : ndarray, shape (N, L, L)
         Symmetric matrices.
     tol : float
-        A sweep whose rotations all have ``|sin theta| < tol`` ends the iteration.
+        A sweep whose rotations all have ``|sin theta| < tol`` ends the iteration.  On a
+        30-chair group's X* (L = 34) the off-diagonal objective at 1e-6 (30 sweeps) equals
+        that at 1e-12 (62 sweeps) to 1e-14 relative: the Gauss-Newton steps that follow
+        need no tighter start.
     max_sweeps : int
     warm_start : bool
         Start from the eigenvectors of a fixed random combination ``sum_i w_i A_i``, which
@@ -435,6 +438,8 @@ def joint_diagonalize(
             theta = 0.25 * np.arctan2(2.0 * g12, g11 - g22)
             c, s = np.cos(theta), np.sin(theta)
             biggest = max(biggest, float(np.abs(s).max()))
+            # one dense product per round: at L ~ 30 BLAS beats updating only the touched
+            # rows and columns by fancy indexing (measured 2x)
             Rm = np.eye(L)
             Rm[p, p] = c
             Rm[q, q] = c
