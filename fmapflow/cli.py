@@ -198,12 +198,13 @@ def _cmd_explore(args: argparse.Namespace) -> int:
     plot = not args.no_plot
     if args.action == "retrieve":
         res = explore.write_retrieval(args.store, args.query, _region_from(args), top=args.top,
-                                      out=args.out, plot=plot)
+                                      out=args.out, plot=plot, measure=args.measure)
         for r in res["results"]:
             log.info("%3d. %-24s %.4f", r["rank"], r["id"], r["score"])
     elif args.action == "interpolate":
         res = explore.write_interpolation(args.store, args.a, args.b, _region_from(args),
-                                          t=args.t, top=args.top, out=args.out, plot=plot)
+                                          t=args.t, top=args.top, out=args.out, plot=plot,
+                                          measure=args.measure)
         for r in res["results"]:
             log.info("%3d. %-24s %.4f (t=%.2f)", r["rank"], r["id"], r["distance"],
                      r["line_position"])
@@ -212,7 +213,7 @@ def _cmd_explore(args: argparse.Namespace) -> int:
         res = explore.write_classes(
             args.store, landmarks=int(landmarks) if landmarks.isdigit() else
             [s for s in landmarks.split(",") if s], k=args.k, seed=args.seed, out=args.out,
-            plot=plot)
+            plot=plot, measure=args.measure)
         for q, members in enumerate(res["classes"]):
             log.info("class %d: %s", q, " ".join(members))
     log.info("wrote %s", args.out)
@@ -416,11 +417,18 @@ without any of them the whole shape is used.
         q.add_argument("--out", required=True, help="output folder")
         q.add_argument("--no-plot", action="store_true", help="write the JSON only")
 
+    def measure_opt(q):
+        q.add_argument("--measure", choices=["area", "curvature"], default="area",
+                       help="inner product of the shape differences: area (default) or the "
+                       "paper's mean-curvature weighting (computed once per store, about "
+                       "50 ms per shape, and kept in it)")
+
     er = esub.add_parser("retrieve", help="ROI-driven retrieval (Figure 10)",
                          description="Rank every other shape j by ||D_qj g - g|| (ascending), "
                          "g the region function on the query q.")
     er.add_argument("--query", required=True, help="query shape id")
     region_opts(er, "the query")
+    measure_opt(er)
     er.set_defaults(func=_cmd_explore)
 
     ei = esub.add_parser("interpolate", help="interpolation / extrapolation (Figure 11)",
@@ -431,6 +439,7 @@ without any of them the whole shape is used.
     ei.add_argument("--t", type=float, default=0.5,
                     help="position on the line (0.5 interpolates, 2 extrapolates; default 0.5)")
     region_opts(ei, "shape a")
+    measure_opt(ei)
     ei.set_defaults(func=_cmd_explore)
 
     ec = esub.add_parser("classify", help="unsupervised classes (Figure 12)",
@@ -444,6 +453,7 @@ without any of them the whole shape is used.
     ec.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     ec.add_argument("--out", required=True, help="output folder")
     ec.add_argument("--no-plot", action="store_true", help="write the JSON only")
+    measure_opt(ec)
     ec.set_defaults(func=_cmd_explore)
 
     c = sub.add_parser(

@@ -198,3 +198,52 @@ def test_cli_retrieve_and_errors(run, tmp_path):
     cls = _cli("explore", "classify", "--store", store, "--k", "2", "--out", out, "--no-plot")
     assert cls.returncode == 0, cls.stderr
     assert set(json.loads((out / "classes.json").read_text())["labels"]) == set(ids)
+
+
+# -- the curvature measure ------------------------------------------------------------------
+def test_curvature_measures_are_psd_cached_and_used(run, monkeypatch):
+    store, ids = run
+    H = E.shape_measures(store, measure="curvature")
+    N = len(ids)
+    assert H.shape == (N, K, K)
+    np.testing.assert_allclose(H, np.swapaxes(H, 1, 2), atol=1e-12)
+    assert np.linalg.eigvalsh(H).min() > 0  # the floor keeps flat parts in the measure
+    assert RunStore(store).finished("apps/measures/curvature") is not None
+    # cached: a second call reads the store instead of the meshes
+    import fmapflow.geometry as G
+
+    def boom(*a, **k):
+        raise AssertionError("recomputed")
+
+    monkeypatch.setattr(G, "mean_curvature", boom)
+    np.testing.assert_array_equal(E.shape_measures(store, measure="curvature"), H)
+    res = E.retrieve(store, ids[0], None, top=None, measure="curvature")
+    assert res["measure"] == "curvature"
+    assert sorted(r["id"] for r in res["results"]) == sorted(ids[1:])
+    area = E.retrieve(store, ids[0], None, top=None)
+    assert [r["id"] for r in res["results"]] != [r["id"] for r in area["results"]] or \
+        not np.allclose([r["score"] for r in res["results"]],
+                        [r["score"] for r in area["results"]])
+    with pytest.raises(InputError, match="unknown measure"):
+        E.shape_measures(store, measure="volume")
+
+
+def test_uniform_curvature_gives_the_area_measure(run, monkeypatch, tmp_path):
+    # w = 1 everywhere: H_i is the vertex-area Gram matrix of the basis, the identity for
+    # a mass-orthonormal basis (up to the kNN basis' surface samples)
+    import shutil
+
+    import fmapflow.geometry as G
+
+    store, ids = run
+    copy = tmp_path / "run.zarr"
+    shutil.copytree(store, copy)
+    shutil.rmtree(copy / "apps", ignore_errors=True)  # measures another test cached
+    monkeypatch.setattr(G, "mean_curvature", lambda V, F: np.ones(len(V)))
+    H = E.shape_measures(copy, measure="curvature")
+    from fmapflow.workflow.access import open_network
+
+    net = open_network(copy)
+    assert len(net.shape_ids) == H.shape[0] == len(ids)
+    # measured: at most 0.004 from the identity on these shapes
+    assert np.abs(H - np.eye(K)[None]).max() < 0.02

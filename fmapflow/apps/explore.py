@@ -285,6 +285,81 @@ def _network(st: RunStore):
     return open_network(st, verify=False)
 
 
+MEASURES = ("area", "curvature")
+#: Curvature weights below this fraction of a shape's mean |H| are raised to it, so that the
+#: inner product stays positive definite on flat parts (a chair seat has |H| = 0).
+CURVATURE_FLOOR = 0.05
+
+
+def _measures_node(measure: str) -> str:
+    return f"apps/measures/{measure}"
+
+
+def shape_measures(store, *, measure: str = "area", net=None) -> np.ndarray | None:
+    """Per-shape inner products ``H_i`` of the shape differences (18)-(20), network order.
+
+    Parameters
+    ----------
+    store : path or RunStore
+    measure : {"area", "curvature"}
+        ``"area"``: ``<f, g> = int f g dA``, the identity for the mass-orthonormal bases
+        (returns None, the fast path).  ``"curvature"``: the paper's option (Figure 11),
+        ``int f g w dA`` with ``w = max(|H|, CURVATURE_FLOOR * mean |H|)`` normalized to
+        area-mean 1 (``|H|`` from :func:`fmapflow.geometry.mean_curvature`), evaluated at
+        the vertices with their lumped areas: ``H_i = Phi_i^T diag(a w) Phi_i``.
+    net : MapNetwork, optional
+        The store's network (opened if not given).
+
+    Returns
+    -------
+    None or ndarray, shape (N, K, K)
+        Computed once per store (every mesh is read, about 50 ms per shape) and kept in the
+        store at ``apps/measures/<measure>`` with a completion marker; later calls read it.
+    """
+    if measure not in MEASURES:
+        raise InputError(f"unknown measure {measure!r}: use one of {', '.join(MEASURES)}")
+    if measure == "area":
+        return None
+    from ..geometry import load_shape, mean_curvature
+    from ..log import get_logger
+    from ..workflow.access import _locate
+    from ..workflow.tasks import stored_basis
+
+    st = _store(store)
+    net = _network(st) if net is None else net
+    node = _measures_node(measure)
+    done = st.finished(node)
+    if done is not None and done.get("shape_ids") == list(net.shape_ids):
+        return st.read(node, "H")["H"]
+    log = get_logger("apps.explore")
+    N, K = net.n_shapes, net.K
+    H = np.zeros((N, K, K))
+    t0 = time.perf_counter()
+    for n, sid in enumerate(net.shape_ids):
+        _, grp, pos = _locate(st, sid)
+        Phi = np.asarray(stored_basis(st, grp, pos).evecs, dtype=float)
+        shape = load_shape(_shape_path(st, sid), shape_id=str(sid))
+        V, F = np.asarray(shape.vertices, dtype=float), np.asarray(shape.faces)
+        scale = 1.0 / np.sqrt(shape.area)
+        corner = np.repeat(np.asarray(shape.face_areas) * scale**2 / 3.0, 3)
+        a = np.bincount(F.ravel(), weights=corner, minlength=len(V))
+        h = mean_curvature(V * scale, F)
+        mean = float((a * h).sum() / max(a.sum(), np.finfo(float).tiny))
+        w = np.maximum(h, CURVATURE_FLOOR * mean) if mean > 0 else np.ones_like(h)
+        w /= float((a * w).sum() / a.sum())
+        k = Phi.shape[1]
+        H[n, :k, :k] = Phi.T @ ((a * w)[:, None] * Phi)
+        if (n + 1) % 500 == 0:
+            log.info("curvature measures: %d/%d shapes (%.0f s)", n + 1, N,
+                     time.perf_counter() - t0)
+    H = 0.5 * (H + np.swapaxes(H, 1, 2))
+    st_w = RunStore(st.path, mode="r+")
+    st_w.write_node(node, {"H": H}, {"measure": measure, "shape_ids": list(net.shape_ids),
+                                     "floor": CURVATURE_FLOOR,
+                                     "seconds": time.perf_counter() - t0})
+    return H
+
+
 def transferred_faces(store, net, region: Region, target: str, *, threshold: float = 0.5):
     """The region carried to ``target`` by the network map, for display.
 
@@ -306,7 +381,8 @@ def transferred_faces(store, net, region: Region, target: str, *, threshold: flo
     return np.asarray(shape.vertices), F, mask
 
 
-def retrieve(store, query: str, region=None, *, top: int | None = 10) -> dict[str, Any]:
+def retrieve(store, query: str, region=None, *, top: int | None = 10,
+             measure: str = "area") -> dict[str, Any]:
     """ROI-driven retrieval (Figure 10): shapes ranked by ``||D_qj g - g||``, ascending.
 
     Parameters
@@ -319,11 +395,13 @@ def retrieve(store, query: str, region=None, *, top: int | None = 10) -> dict[st
         :func:`load_region` keywords, e.g. ``{"faces": [0, 1, 2]}``).
     top : int or None
         Number of shapes returned (None: every other shape).
+    measure : {"area", "curvature"}
+        Inner product of the shape differences (:func:`shape_measures`).
 
     Returns
     -------
     dict
-        ``{"query", "region", "results": [{"rank", "id", "score"}], "n_shapes",
+        ``{"query", "region", "measure", "results": [{"rank", "id", "score"}], "n_shapes",
         "seconds": {"open", "region", "rank"}}``.
     """
     from .differences import roi_retrieval
@@ -331,13 +409,15 @@ def retrieve(store, query: str, region=None, *, top: int | None = 10) -> dict[st
     t0 = time.perf_counter()
     st = _store(store)
     net = _network(st)
+    H = shape_measures(st, measure=measure, net=net)
     t1 = time.perf_counter()
     reg = _as_region(st, query, region)
     t2 = time.perf_counter()
-    r = roi_retrieval(net, None, str(query), reg.g, top=top)
+    r = roi_retrieval(net, H, str(query), reg.g, top=top)
     t3 = time.perf_counter()
     return {
-        "query": str(query), "region": reg.summary(), "n_shapes": int(net.n_shapes),
+        "query": str(query), "region": reg.summary(), "measure": measure,
+        "n_shapes": int(net.n_shapes),
         "results": [
             {"rank": k + 1, "id": net.shape_ids[int(i)], "score": float(s)}
             for k, (i, s) in enumerate(zip(r.order, r.scores, strict=True))
@@ -347,8 +427,10 @@ def retrieve(store, query: str, region=None, *, top: int | None = 10) -> dict[st
 
 
 def interpolate_shapes(store, a: str, b: str, region=None, *, t: float = 0.5,
-                       top: int | None = 10) -> dict[str, Any]:
+                       top: int | None = 10, measure: str = "area") -> dict[str, Any]:
     """Shapes nearest to ``(1 - t) g + t D_ab g`` (Figure 11; t = 0.5 interpolates).
+
+    ``measure`` as in :func:`retrieve` (the paper's Figure 11 uses ``"curvature"``).
 
     Returns
     -------
@@ -363,16 +445,17 @@ def interpolate_shapes(store, a: str, b: str, region=None, *, t: float = 0.5,
     t0 = time.perf_counter()
     st = _store(store)
     net = _network(st)
+    H = shape_measures(st, measure=measure, net=net)
     reg = _as_region(st, a, region)
     t1 = time.perf_counter()
-    every = interpolate(net, None, str(a), str(b), reg.g, t=t, top=None)
+    every = interpolate(net, H, str(a), str(b), reg.g, t=t, top=None)
     t2 = time.perf_counter()
     if top is not None and (isinstance(top, bool) or not isinstance(top, int | np.integer)
                             or int(top) < 1):
         raise InputError(f"top must be a positive integer or None, got {top!r}")
     keep = len(every.order) if top is None else min(int(top), len(every.order))
     return {
-        "a": str(a), "b": str(b), "t": float(t), "region": reg.summary(),
+        "a": str(a), "b": str(b), "t": float(t), "region": reg.summary(), "measure": measure,
         "results": [
             {"rank": k + 1, "id": net.shape_ids[int(every.order[k])],
              "distance": float(every.distances[k]),
@@ -410,7 +493,7 @@ def _landmarks(st: RunStore, net, m: int, seed: int) -> list[str]:
 
 
 def classify_shapes(store, *, landmarks=3, k: int = 3, seed: int = 0,
-                    regions=None) -> dict[str, Any]:
+                    regions=None, measure: str = "area") -> dict[str, Any]:
     """Unsupervised classes from shape-difference descriptors (Figure 12).
 
     Descriptor of shape j: ``(D_{l_1 j} g_1, ..., D_{l_m j} g_m)`` for landmark shapes l and
@@ -428,6 +511,8 @@ def classify_shapes(store, *, landmarks=3, k: int = 3, seed: int = 0,
         Seed of the landmark choice and of k-means.
     regions : sequence, optional
         One region per landmark (None / Region / dict as in :func:`retrieve`).
+    measure : {"area", "curvature"}
+        As in :func:`retrieve`.
 
     Returns
     -------
@@ -457,7 +542,7 @@ def classify_shapes(store, *, landmarks=3, k: int = 3, seed: int = 0,
     if len(regions) != len(lms):
         raise InputError(f"{len(regions)} regions for {len(lms)} landmarks")
     gs = [_as_region(st, lm, r).g for lm, r in zip(lms, regions, strict=True)]
-    desc = difference_descriptors(net, None, lms, gs)
+    desc = difference_descriptors(net, shape_measures(st, measure=measure, net=net), lms, gs)
     labels, _ = classify(desc, k, seed)
     Xc = desc - desc.mean(axis=0)
     U, S, _ = np.linalg.svd(Xc, full_matrices=False)
@@ -466,7 +551,7 @@ def classify_shapes(store, *, landmarks=3, k: int = 3, seed: int = 0,
         pts = np.pad(pts, ((0, 0), (0, 2 - pts.shape[1])))
     ids = list(net.shape_ids)
     return {
-        "k": int(k), "seed": int(seed), "landmarks": lms,
+        "k": int(k), "seed": int(seed), "landmarks": lms, "measure": measure,
         "labels": {s: int(c) for s, c in zip(ids, labels, strict=True)},
         "classes": [[s for s, c in zip(ids, labels, strict=True) if c == q]
                     for q in range(int(k))],
@@ -516,12 +601,12 @@ def _write_json(path: Path, obj) -> Path:
 
 
 def write_retrieval(store, query: str, region=None, *, top: int | None = 10, out,
-                    plot: bool = True) -> dict[str, Any]:
+                    plot: bool = True, measure: str = "area") -> dict[str, Any]:
     """:func:`retrieve`, then ``out/retrieval.json`` and ``out/retrieval.png`` (the query
     with its ROI, then the best shapes with the ROI carried over by the network map)."""
     st = _store(store)
     reg = _as_region(st, query, region)
-    res = retrieve(st, query, reg, top=top)
+    res = retrieve(st, query, reg, top=top, measure=measure)
     out = Path(out)
     if plot:
         t0 = time.perf_counter()
@@ -540,7 +625,8 @@ def write_retrieval(store, query: str, region=None, *, top: int | None = 10, out
 
 
 def write_interpolation(store, a: str, b: str, region=None, *, t: float = 0.5,
-                        top: int | None = 10, out, plot: bool = True) -> dict[str, Any]:
+                        top: int | None = 10, out, plot: bool = True,
+                        measure: str = "area") -> dict[str, Any]:
     """:func:`interpolate_shapes`, then ``out/interpolation.json``, ``interpolation.png``
     (a, b and the nearest shapes) and ``interpolation_plot.png`` (Figure 11-style: every
     shape's position along the a-b line against its distance from it)."""
@@ -548,7 +634,7 @@ def write_interpolation(store, a: str, b: str, region=None, *, t: float = 0.5,
 
     st = _store(store)
     reg = _as_region(st, a, region)
-    res = interpolate_shapes(st, a, b, reg, t=t, top=top)
+    res = interpolate_shapes(st, a, b, reg, t=t, top=top, measure=measure)
     out = Path(out)
     if plot:
         t0 = time.perf_counter()
@@ -577,12 +663,12 @@ def write_interpolation(store, a: str, b: str, region=None, *, t: float = 0.5,
 
 
 def write_classes(store, *, landmarks=3, k: int = 3, seed: int = 0, out,
-                  plot: bool = True) -> dict[str, Any]:
+                  plot: bool = True, measure: str = "area") -> dict[str, Any]:
     """:func:`classify_shapes`, then ``out/classes.json`` and ``out/classes.png`` (the
     descriptors' first two principal components, coloured by class)."""
     from .render import scatter_plot
 
-    res = classify_shapes(store, landmarks=landmarks, k=k, seed=seed)
+    res = classify_shapes(store, landmarks=landmarks, k=k, seed=seed, measure=measure)
     out = Path(out)
     if plot:
         emb = res["embedding"]

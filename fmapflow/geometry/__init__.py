@@ -13,7 +13,7 @@ from .basis import (
     vertex_functions,
 )
 from .descriptors import D2_RANGE, d2_descriptor
-from .laplacian import barycentric_mass, cotan_laplacian, knn_graph_laplacian
+from .laplacian import barycentric_mass, cotan_laplacian, knn_graph_laplacian, mean_curvature
 from .mesh import (
     SUPPORTED_EXTENSIONS,
     Collection,
@@ -44,6 +44,7 @@ __all__ = [
     "farthest_point_sample",
     "find_shape_files",
     "knn_graph_laplacian",
+    "mean_curvature",
     "laplacian_eigenpairs",
     "load_collection",
     "load_shape",

@@ -14,7 +14,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-__all__ = ["cotan_laplacian", "knn_graph_laplacian", "barycentric_mass"]
+__all__ = ["cotan_laplacian", "knn_graph_laplacian", "barycentric_mass", "mean_curvature"]
 
 logger = logging.getLogger("fmapflow.geometry")
 
@@ -213,3 +213,53 @@ def knn_graph_laplacian(
     A = A + A.T
     W = sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A
     return W.tocsr(), mass
+
+
+def mean_curvature(
+    vertices: np.ndarray, faces: np.ndarray, *, merge_tol: float = 1e-9
+) -> np.ndarray:
+    """Absolute mean curvature ``|H|`` per vertex, from the cotangent Laplacian of position.
+
+    At an interior vertex ``-M^-1 W x = 2 H n`` (Meyer et al. 2003, with the lumped mass),
+    so ``|H|_i = ||(W x)_i|| / (2 m_i)``.  Coincident vertices (the seams of a polygon soup)
+    are merged first, so that a crease between two faces of a part counts as curvature, as
+    it does on the welded surface; the copies get the value of their merged vertex.  Vertices
+    on the boundary of the merged surface (an edge in one face) get 0: the formula measures
+    the boundary's bending there, not the surface's.
+
+    Parameters
+    ----------
+    vertices : ndarray, shape (n, 3)
+    faces : ndarray of int, shape (f, 3)
+    merge_tol : float
+        Vertices closer than ``merge_tol`` times the bounding-box diagonal are merged.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Non-negative, in inverse units of ``vertices`` (1 / r on a sphere of radius r);
+        0 on vertices in no face of nonzero area.
+    """
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    n = len(V)
+    diag = float(np.linalg.norm(np.ptp(V, axis=0))) if n else 0.0
+    pairs = cKDTree(V).query_pairs(merge_tol * max(diag, 1e-300), output_type="ndarray")
+    if len(pairs):
+        g = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+        _, group = connected_components(g, directed=False)
+    else:
+        group = np.arange(n)
+    _, first, group = np.unique(group, return_index=True, return_inverse=True)
+    Vm, Fm = V[first], group[F]
+    Fm = Fm[(Fm[:, 0] != Fm[:, 1]) & (Fm[:, 1] != Fm[:, 2]) & (Fm[:, 0] != Fm[:, 2])]
+    W, mass = cotan_laplacian(Vm, Fm)
+    hn = np.asarray(W @ Vm)
+    h = np.zeros(len(Vm))
+    ok = mass > 0
+    h[ok] = np.linalg.norm(hn[ok], axis=1) / (2.0 * mass[ok])
+    # boundary vertices: endpoints of edges used by exactly one face
+    e = np.sort(np.concatenate([Fm[:, [0, 1]], Fm[:, [1, 2]], Fm[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(e, axis=0, return_counts=True)
+    h[np.unique(uniq[count == 1])] = 0.0
+    return h[group]
