@@ -225,9 +225,11 @@ def _cmd_coseg(args: argparse.Namespace) -> int:
 
     res = write_cosegmentation(args.store, out=args.out, threshold=args.threshold,
                                smoothness=args.smoothness, shapes=args.shapes,
-                               plot=not args.no_plot)
-    log.info("%d groups (parts) over %d shapes: %s", res["n_groups"], res["n_shapes"],
-             " ".join(str(g) for g in res["groups"]))
+                               plot=not args.no_plot, method=args.method,
+                               max_parts=args.max_parts, merge_effect=args.merge_effect,
+                               heat=args.heat)
+    log.info("%d subspaces of (14); %d parts over %d shapes: %s", res["n_groups"],
+             res["n_parts"], res["n_shapes"], " ".join(str(g) for g in res["parts"]))
     log.info("wrote %d .seg files, coseg.json%s to %s", len(res["segmented"]),
              ", coseg.png" if "figure" in res else "", args.out)
     return 0
@@ -459,12 +461,16 @@ without any of them the whole shape is used.
     c = sub.add_parser(
         "coseg", help="consistent co-segmentation of a finished run (paper section 5.1)",
         description="Group the latent functions of the network into consistent functional "
-        "subspaces (merging score (14), --threshold), then label the faces of every shape by "
-        "a Potts MRF (15)-(17) over the subspaces present on it. Writes DIR/<id>.seg (one "
-        "label per face of the shape's file, 0-based groups, the same label the same part on "
-        "every shape; -1 for faces removed by cleaning), DIR/coseg.json (groups, the groups "
-        "present on each shape, label counts) and DIR/coseg.png (up to 12 shapes coloured "
-        "by label).",
+        "subspaces (merging score (14), --threshold). --method subspaces (the paper's) labels "
+        "the faces of every shape by a Potts MRF (15)-(17) over the subspaces present on it; "
+        "--method refined (default) first clusters the faces of all shapes by their latent "
+        "coordinates (parts that (14) cannot tell apart because they always occur together, "
+        "like seat and back), the number of parts chosen by silhouette, then merges repeated "
+        "instances (left and right legs) and solves the same MRF. Writes DIR/<id>.seg (one "
+        "label per face of the shape's file, 0-based parts, the same label the same part on "
+        "every shape; -1 for faces removed by cleaning), DIR/coseg.json (subspaces, parts, "
+        "the parts present on each shape, label counts) and DIR/coseg.png (up to 12 shapes "
+        "coloured by label).",
     )
     c.add_argument("--store", required=True, help="a finished run's Zarr store")
     c.add_argument("--out", required=True, help="output folder")
@@ -475,6 +481,16 @@ without any of them the whole shape is used.
     c.add_argument("--shapes", type=int, default=None,
                    help="segment only the first N shapes of the network (groups still from "
                    "all shapes; default all)")
+    c.add_argument("--method", choices=["refined", "subspaces"], default="refined",
+                   help="refined (default): latent-coordinate clustering after (14); "
+                   "subspaces: the paper's MRF over the (14) subspaces only")
+    c.add_argument("--max-parts", type=int, default=8,
+                   help="most parts the clustering may find (default 8; refined only)")
+    c.add_argument("--merge-effect", type=float, default=0.3,
+                   help="clusters whose face signatures differ by less than this effect "
+                   "size (Cohen's d) and cover equal areas are one part (default 0.3)")
+    c.add_argument("--heat", type=float, default=8.0,
+                   help="heat-kernel smoothing of the face indicators (default 8)")
     c.add_argument("--no-plot", action="store_true", help="no coseg.png")
     c.set_defaults(func=_cmd_coseg)
     return p

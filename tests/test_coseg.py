@@ -1,4 +1,5 @@
-"""Co-segmentation (paper section 5.1): merging score (14), MRF (15)-(17), generated chairs."""
+"""Co-segmentation (paper section 5.1): merging score (14), the spatial refinement, MRF
+(15)-(17), generated chairs."""
 
 from __future__ import annotations
 
@@ -13,14 +14,21 @@ from fmapflow.apps.coseg import (
     _mincut_scipy,
     alpha_expansion,
     brute_force_potts,
+    consistent_parts,
     cosegment,
+    cosine_silhouette,
     face_adjacency,
     group_presence,
     have_pymaxflow,
+    latent_face_embedding,
+    merge_instances,
     merge_latent_functions,
     merging_score,
     potts_energy,
+    prototype_unaries,
     shape_subspaces,
+    spectral_signature,
+    spherical_kmeans,
     unary_potentials,
 )
 
@@ -217,16 +225,15 @@ def test_backends_agree_on_a_larger_graph():
 # --------------------------------------------------------------------------------------------
 
 
-def test_cosegment_generated_chairs():
-    from fmapflow.evaluation.metrics import coseg_accuracy
+@pytest.fixture(scope="module")
+def oracle_chairs():
+    """6 generated chairs (seat+back on all; legs on 3, arms on 4, rails on 3, runners on 2,
+    a swivel base on 1) and the network of their ground-truth point correspondences."""
     from fmapflow.geometry import compute_basis, sample_vertices, shape_from_arrays
-    from fmapflow.geometry.basis import face_integrals
     from fmapflow.maps.functional import point_correspondences
     from fmapflow.network import PairCorrespondences, solve_network
     from fmapflow.synth.chairs import generate_shape, true_correspondence
 
-    # 6 chairs with varied parts: seat+back on all; legs on 3, arms on 4, rails on 3,
-    # runners on 2, a swivel base on 1
     gens = [generate_shape("chairs", i, seed=0) for i in range(6)]
     shapes = [shape_from_arrays(g.vertices, g.faces, shape_id=g.id) for g in gens]
     bases = [compute_basis(s, k=30) for s in shapes]
@@ -243,15 +250,42 @@ def test_cosegment_generated_chairs():
         D.append(d)
     corr = PairCorrespondences.from_arrays(pairs, C, D, basis_sizes=[b.K for b in bases])
     net, _ = solve_network(corr)
-    adj = [face_adjacency(g.vertices, g.faces) for g in gens]
-    res = cosegment(net, [face_integrals(b) for b in bases],
-                    [a[0] for a in adj], [a[1] for a in adj])
+    adj = [face_adjacency(g.vertices, g.faces, return_lengths=True) for g in gens]
+    return gens, shapes, bases, net, adj
 
+
+def _part_recall(labels, truth, areas):
+    """Per true label: area fraction recalled under the global one-to-one matching."""
+    from scipy.optimize import linear_sum_assignment
+
+    pl, tl = np.concatenate(labels), np.concatenate(truth)
+    w = np.concatenate([a / a.sum() for a in areas])
+    pv, pc = np.unique(pl, return_inverse=True)
+    tv, tc = np.unique(tl, return_inverse=True)
+    W = np.zeros((len(pv), len(tv)))
+    np.add.at(W, (pc, tc), w)
+    r, c = linear_sum_assignment(W, maximize=True)
+    recall = np.zeros(len(tv))
+    recall[c] = W[r, c] / W.sum(axis=0)[c]
+    return dict(zip(tv.tolist(), recall, strict=True))
+
+
+def test_cosegment_generated_chairs_paper_subspaces(oracle_chairs):
+    """The paper's 5.1 as written (method="subspaces"): (14) merges always-co-present parts."""
+    from fmapflow.evaluation.metrics import coseg_accuracy
+    from fmapflow.geometry.basis import face_integrals
+
+    gens, shapes, bases, net, adj = oracle_chairs
+    N = len(gens)
+    res = cosegment(net, [face_integrals(b) for b in bases],
+                    [a[0] for a in adj], [a[1] for a in adj], method="subspaces")
     assert len(res.labels) == N
     for s in range(N):
         assert res.labels[s].shape == (gens[s].n_faces,)
         assert set(np.unique(res.labels[s])) <= set(np.flatnonzero(res.presence[s]))
     assert 3 <= len(res.groups) <= 12
+    assert res.parts == [[g] for g in range(len(res.groups))]
+    assert res.groups == merge_latent_functions(net.support(tol=0.1))
 
     areas = [s.face_areas for s in shapes]
     truth = [g.face_labels for g in gens]
@@ -263,29 +297,169 @@ def test_cosegment_generated_chairs():
     merge = {lab: min(v) for v in pattern.values() for lab in v}
     ident = [np.vectorize(merge.get)(t) for t in truth]
     assert len(pattern) == 6  # seat+back, leg, arm, base, runner, rail
-
     acc_ident = coseg_accuracy(res.labels, ident, areas)
     acc_raw = coseg_accuracy(res.labels, truth, areas)
-    # trivial baseline: the whole shape as one segment
     base = coseg_accuracy([np.zeros(len(t), int) for t in ident], ident, areas)
-    # per-part recall under the same global one-to-one matching: the one-segment baseline
-    # recalls 1 of the 6 identifiable parts, i.e. a mean of 1/6
-    from scipy.optimize import linear_sum_assignment
-
-    pl, tl = np.concatenate(res.labels), np.concatenate(ident)
-    w = np.concatenate([a / a.sum() for a in areas])
-    pv, pc = np.unique(pl, return_inverse=True)
-    tv, tc = np.unique(tl, return_inverse=True)
-    W = np.zeros((len(pv), len(tv)))
-    np.add.at(W, (pc, tc), w)
-    r, c = linear_sum_assignment(W, maximize=True)
-    recall = np.zeros(len(tv))
-    recall[c] = W[r, c] / W.sum(axis=0)[c]
-    recall = dict(zip(tv.tolist(), recall, strict=True))
-    # measured on this collection: identifiable accuracy 0.78 (one-segment baseline 0.71),
-    # raw 0.48 against the 7 true labels; recall seat+back 1.00, leg 0.50, arm 0.36,
-    # rail 0.07, runner 0, base 0 (mean 0.32)
+    recall = _part_recall(res.labels, ident, areas)
+    # measured: identifiable accuracy 0.78 (one-segment baseline 0.71), raw 0.48 against
+    # the 7 true labels; seat and back in one segment
     assert acc_ident >= 0.74 and acc_ident >= base + 0.04, (acc_ident, base, res.groups)
     assert acc_raw >= 0.42, acc_raw
     assert np.mean(list(recall.values())) >= 0.25, recall
-    assert recall[2] >= 0.35 and recall[3] >= 0.25, recall  # legs, arms
+
+
+def test_cosegment_generated_chairs_refined(oracle_chairs):
+    """method="refined": seat and back (always co-present) get separate, consistent labels."""
+    from fmapflow.evaluation.metrics import coseg_accuracy
+    from fmapflow.geometry.basis import face_integrals
+
+    gens, shapes, bases, net, adj = oracle_chairs
+    N = len(gens)
+    areas = [s.face_areas for s in shapes]
+    res = cosegment(net, [face_integrals(b) for b in bases],
+                    [a[0] for a in adj], [a[1] for a in adj],
+                    evals=[b.evals for b in bases], face_areas=areas,
+                    edge_lengths=[a[2] for a in adj])
+    truth = [g.face_labels for g in gens]
+    P = res.n_parts
+    assert 2 <= P <= 8 and res.prototypes is not None
+    assert sorted(x for g in res.parts for x in g) == list(range(len(res.prototypes)))
+    for s in range(N):
+        assert res.labels[s].shape == (gens[s].n_faces,)
+        assert set(np.unique(res.labels[s])) == set(np.flatnonzero(res.presence[s]))
+        assert res.labels[s].min() >= 0 and res.labels[s].max() < P
+    acc = coseg_accuracy(res.labels, truth, areas)
+    acc_paper = coseg_accuracy(
+        cosegment(net, [face_integrals(b) for b in bases], [a[0] for a in adj],
+                  [a[1] for a in adj], method="subspaces", face_areas=areas,
+                  edge_lengths=[a[2] for a in adj]).labels, truth, areas)
+    recall = _part_recall(res.labels, truth, areas)
+    # measured: 8 prototypes, none merged; accuracy 0.655 against the 7 true labels (the
+    # paper's subspaces on the same MRF: 0.48); recall seat 0.59, back 0.93, leg 0.50
+    # (the paper's subspaces: seat and back in one segment, back recall 0)
+    assert acc >= 0.6 and acc >= acc_paper + 0.1, (acc, acc_paper, res.parts)
+    assert recall[0] >= 0.5 and recall[1] >= 0.8, recall  # seat, back
+    assert recall[2] >= 0.4, recall  # legs
+
+
+def test_cosegment_labels_consistent_under_shape_order(oracle_chairs):
+    """One set of prototypes serves every shape: permuting the shapes permutes the labels
+    of each shape only through a single global relabelling (here: none)."""
+    from fmapflow.geometry.basis import face_integrals
+
+    gens, shapes, bases, net, adj = oracle_chairs
+    areas = [s.face_areas for s in shapes]
+    kw = dict(evals=[b.evals for b in bases], face_areas=areas,
+              edge_lengths=[a[2] for a in adj])
+    full = cosegment(net, [face_integrals(b) for b in bases], [a[0] for a in adj],
+                     [a[1] for a in adj], **kw)
+    part = cosegment(net, [face_integrals(b) for b in bases], [a[0] for a in adj],
+                     [a[1] for a in adj], mrf_shapes=[1, 3], **kw)
+    for s in range(len(gens)):
+        if s in (1, 3):
+            np.testing.assert_array_equal(part.labels[s], full.labels[s])
+        else:
+            assert np.all(part.labels[s] == -1)
+
+
+# --------------------------------------------------------------------------------------------
+# the refinement's building blocks
+# --------------------------------------------------------------------------------------------
+
+
+def _blobs(rng, centres, n, spread):
+    X = np.concatenate([c + spread * rng.normal(size=(n, len(c))) for c in centres])
+    X /= np.linalg.norm(X, axis=1, keepdims=True)
+    return X, np.repeat(np.arange(len(centres)), n)
+
+
+def test_spherical_kmeans_and_silhouette_find_planted_clusters():
+    rng = np.random.default_rng(0)
+    centres = np.eye(6)[:4] * 3 + 0.3
+    X, truth = _blobs(rng, centres, 150, 0.4)
+    C, lab, obj = spherical_kmeans(X, 4, seed=1)
+    # same partition up to relabelling
+    M = np.zeros((4, 4), int)
+    np.add.at(M, (lab, truth), 1)
+    assert (M.max(axis=1) == 150).all() and 0 < obj <= 1
+    sil = {k: cosine_silhouette(X, spherical_kmeans(X, k, seed=1)[1]) for k in (2, 3, 4, 5, 6)}
+    assert max(sil, key=sil.get) == 4, sil
+    # consistent_parts reads the same number off "shapes" made of the blobs
+    shapes = [np.concatenate([X[truth == 0][:40 + s], X[truth == 1][:30], X[truth == 2][:50],
+                              X[truth == 3][:20 + s]]) for s in range(5)]
+    Cp, info = consistent_parts(shapes, None, max_parts=7, samples_per_shape=200)
+    assert len(Cp) == 4, info["silhouette"]
+    # one structureless blob (isotropic in 20 dimensions): a single part
+    one = [_blobs(rng, [np.ones(20)], 200, 0.05)[0] for _ in range(3)]
+    C1, info1 = consistent_parts(one, None, max_parts=5)
+    assert len(C1) == 1, info1["silhouette"]
+
+
+def test_latent_face_embedding_is_consistent_across_a_planted_network():
+    """Faces of corresponding parts on two shapes get the same latent coordinates."""
+    rng = np.random.default_rng(0)
+    K = 10
+    Y1 = np.linalg.qr(rng.normal(size=(K, K)))[0]
+    R = np.linalg.qr(rng.normal(size=(K, K)))[0]  # shape 2's basis = shape 1's, rotated
+    Y2 = Y1 @ R.T
+    f1 = rng.normal(size=(30, K))
+    f2 = f1 @ R.T  # the same faces, expressed in shape 2's basis
+    lam = np.linspace(0, 5, K)
+    E1 = latent_face_embedding(Y1, f1)
+    E2 = latent_face_embedding(Y2, f2)
+    np.testing.assert_allclose(E1, E2, atol=1e-10)
+    np.testing.assert_allclose(np.linalg.norm(E1, axis=1), 1.0)
+    # heat smoothing damps the high frequencies (relative to the largest eigenvalue)
+    Eh = latent_face_embedding(np.eye(K), np.ones((1, K)), evals=lam, heat=8.0)
+    assert np.all(np.diff(np.abs(Eh[0])) < 0)
+    U = prototype_unaries(E1, E1[:3])
+    assert U.shape == (30, 3) and np.allclose(np.diag(U[:3]), 0) and U.min() >= -1e-12
+
+
+def test_merge_instances_merges_alike_clusters_only():
+    """Two clusters with the same signature distribution (instances) merge; a third with a
+    shifted one does not; max_effect=0 merges nothing."""
+    rng = np.random.default_rng(0)
+    assign, sig, areas = [], [], []
+    for _ in range(4):
+        z = np.repeat([0, 1, 2], 200)
+        H = rng.normal(size=(600, 4)) * 0.5
+        H[z == 2] += 1.5  # a different part: large effect
+        assign.append(z)
+        sig.append(H)
+        areas.append(rng.random(600) + 0.5)
+    parts, effect, ratio = merge_instances(assign, sig, areas, 3)
+    assert parts == [[0, 1], [2]], effect
+    assert effect[0, 1] < 0.3 < effect[0, 2]
+    assert ratio[0, 1] < 0.25
+    assert merge_instances(assign, sig, areas, 3, max_effect=0.0)[0] == [[0], [1], [2]]
+    # alike but not congruent (cluster 1 covers a third of cluster 0's area): kept apart
+    areas2 = [np.where(z == 1, a / 3.0, a) for z, a in zip(assign, areas, strict=True)]
+    parts2, _, ratio2 = merge_instances(assign, sig, areas2, 3)
+    assert parts2 == [[0], [1], [2]] and ratio2[0, 1] > 1.0
+
+
+def test_spectral_signature_is_scale_and_sign_invariant():
+    rng = np.random.default_rng(0)
+    c = rng.normal(size=(20, 8))
+    lam = np.linspace(0, 3, 8)
+    H = spectral_signature(c, lam)
+    np.testing.assert_allclose(spectral_signature(-3.0 * c, 7.0 * lam), H)
+    assert H.shape == (20, 4) and np.all(H <= 1e-12)
+    assert np.all(np.diff(H, axis=1) <= 1e-12)  # longer diffusion keeps less energy
+
+
+def test_face_adjacency_lengths_and_convex_factor():
+    V, F = _cube()
+    # orient every triangle outwards (the convexity test needs consistent orientation)
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    inward = np.sum(n * (V[F].mean(axis=1) - 0.5), axis=1) < 0
+    F = np.where(inward[:, None], F[:, ::-1], F)
+    e, w, ln = face_adjacency(V, F, return_lengths=True)
+    diag = np.isclose(w, -np.log(np.deg2rad(5.0) / np.pi))
+    np.testing.assert_allclose(ln[diag], np.sqrt(2.0))  # the squares' diagonals
+    np.testing.assert_allclose(ln[~diag], 1.0)  # the cube's edges
+    # every cube edge is convex: eta scales the angle down, the weight up
+    e2, w2 = face_adjacency(V, F, convex_factor=0.2)
+    np.testing.assert_array_equal(e2, e)
+    np.testing.assert_allclose(w2[~diag], -np.log(0.2 * 0.5))

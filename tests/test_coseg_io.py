@@ -41,8 +41,9 @@ def test_one_seg_per_shape_with_one_label_per_file_face(run, segmented):
     _, coll, ids = run
     doc = json.loads((segmented / "coseg.json").read_text())
     assert sorted(doc["segmented"]) == sorted(ids)
-    G = doc["n_groups"]
-    assert G == len(doc["groups"]) >= 2
+    assert doc["n_groups"] == len(doc["groups"]) >= 1  # the subspaces of (14)
+    G = doc["n_parts"]
+    assert G == len(doc["parts"]) >= 2 and doc["method"] == "refined"
     for sid in ids:
         lab = read_seg(segmented / f"{sid}.seg")
         n_file = len(_read_trimesh(coll / "shapes" / f"{sid}.obj").faces)
@@ -59,11 +60,32 @@ def test_labels_are_consistent_ids_across_shapes(run, segmented):
     doc = json.loads((segmented / "coseg.json").read_text())
     per = [set(np.unique(read_seg(segmented / f"{s}.seg")).tolist()) - {-1} for s in ids]
     union = set().union(*per)
-    assert union <= set(range(doc["n_groups"]))  # one label space for the collection
+    assert union <= set(range(doc["n_parts"]))  # one label space for the collection
     assert set.intersection(*per)  # some part is found, with the same label, on every shape
-    # groups are disjoint sets of latent functions
+    # groups are disjoint sets of latent functions; parts partition the prototypes
     flat = [x for g in doc["groups"] for x in g]
     assert len(flat) == len(set(flat))
+    protos = sorted(x for g in doc["parts"] for x in g)
+    assert protos == list(range(doc["clustering"]["n_prototypes"]))
+
+
+def test_labels_recover_generated_parts(run, segmented):
+    """The written labels against the generator's part labels (area-weighted accuracy after
+    the best one-to-one label matching, the paper's Table 1 measure)."""
+    from fmapflow.evaluation.metrics import coseg_accuracy
+
+    _, coll, ids = run
+    pred = [read_seg(segmented / f"{s}.seg") for s in ids]
+    truth = [read_seg(coll / "labels" / f"{s}.seg") for s in ids]
+    areas = []
+    for s in ids:
+        m = _read_trimesh(coll / "shapes" / f"{s}.obj")
+        V, F = np.asarray(m.vertices), np.asarray(m.faces)
+        areas.append(np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]),
+                                    axis=1) / 2)
+    acc = coseg_accuracy(pred, truth, areas)
+    # measured on this 6-chair run: 0.77 with 4 parts (the 7 true labels)
+    assert acc >= 0.65, acc
 
 
 def test_json_and_png(segmented):
@@ -83,7 +105,7 @@ def test_shape_limit_keeps_the_full_run_labels(run, segmented, tmp_path):
                  "--no-plot"]) == 0
     small = json.loads((out / "coseg.json").read_text())
     assert small["segmented"] == doc["segmented"][:2] and not (out / "coseg.png").exists()
-    assert small["groups"] == doc["groups"]
+    assert small["groups"] == doc["groups"] and small["parts"] == doc["parts"]
     for sid in small["segmented"]:
         np.testing.assert_array_equal(read_seg(out / f"{sid}.seg"),
                                       read_seg(segmented / f"{sid}.seg"))

@@ -11,8 +11,29 @@ Pure numpy/scipy on arrays (plus the optional PyMaxflow graph-cut library).  Thr
 
    (``n(I u J)``: shapes containing both) are merged until the best score is below 0.9
    (:func:`merge_latent_functions`).  Groups contained in no shape are dropped.  The number
-   of groups, i.e. of parts, is decided by the collection: parts that are always present
-   together (e.g. seat and back on a set of chairs) end in one group, as the paper says.
+   of groups is decided by the collection: parts that are always present together (seat
+   and back on a set of chairs) end in one group, as the paper says ("our approach would
+   return each shape as a single segment if all input shapes were the same").
+
+1b. **Splitting by spatial coherence** (our addition, ``method="refined"``, the default).
+   (14) sees only *which shapes* hold a latent function, never *where* on the shape it
+   lives, so it cannot separate parts that always co-exist; on real networks, whose
+   supports are noisy, it also leaves many single-function fragments.  The latent space
+   does know where: with ``X_ij = Y_j^+ Y_i`` a function f on shape i has the latent
+   coordinates ``Y_i f``, and its image on shape j has the same ones.  So the face
+   indicators of *all* shapes, low-pass filtered by each shape's heat operator and carried
+   to the latent space (:func:`latent_face_embedding`), are clustered jointly by spherical
+   k-means (:func:`consistent_parts`): a cluster centre is a latent direction, i.e. a
+   consistent function, the same on every shape, concentrated where its faces are.  The
+   number of clusters is the one with the best silhouette (Rousseeuw 1987), at most
+   ``max_parts``: read off the collection, not fixed.  Spatial clustering separates the
+   repeated instances of one part (left and right legs), which (14) and a user count as
+   one part; instances are intrinsically alike and congruent, so clusters whose
+   heat-kernel-type face signatures (:func:`spectral_signature`) differ by a small effect
+   size and which cover equal areas on each shape are merged (:func:`merge_instances`).
+   The unary of part k (16) is then the distance of the face's latent coordinates to the
+   nearest prototype of part k (:func:`prototype_unaries`).
+   Labels are consistent across shapes by construction: one set of prototypes serves all.
 
 2. **Per-shape MRF** (eqs. 15-17).  The subspace of group G on shape i.  With
    ``X_ij = Y_j^+ Y_i`` (see :mod:`fmapflow.conventions`), ``Y_i`` maps F_i to the latent
@@ -26,9 +47,10 @@ Pure numpy/scipy on arrays (plus the optional PyMaxflow graph-cut library).  Thr
    Coefficient vectors live in a mass-orthonormal basis, so Euclidean norms of coefficients
    are L2 norms of functions.
 
-   Unary (16): ``phi_p(l) = ||f_p - P_l f_p||`` with ``f_p`` the face indicator's
-   coefficient vector normalized to unit length and ``P_l`` the orthogonal projector on
-   ``F_{i,l}``; only groups contained in shape i are labels of shape i.
+   Unary (16) (``method="subspaces"``): ``phi_p(l) = ||f_p - P_l f_p||`` with ``f_p``
+   the face indicator's coefficient vector normalized to unit length and ``P_l`` the
+   orthogonal projector on ``F_{i,l}``; only groups contained in shape i are labels of
+   shape i.
 
    Pairwise (17): Potts ``w_pq [z_p != z_q]`` on adjacent faces with
    ``w_pq = -log(theta_pq / pi)``, ``theta_pq`` the angle between the two face normals
@@ -40,7 +62,11 @@ Pure numpy/scipy on arrays (plus the optional PyMaxflow graph-cut library).  Thr
    kNN adjacency instead: each face is joined to its ``knn`` nearest faces by centroid
    distance, all with one constant weight (``knn_weight``): without shared edges there is
    no dihedral angle.  (:func:`face_adjacency`, ``mode="auto"``.)  A global ``smoothness``
-   factor multiplies the pairwise term (1 = the paper's unweighted sum).
+   factor multiplies the pairwise term (1 = the paper's unweighted sum).  Given face areas
+   and edge lengths, (15) is made resolution-independent: the unary of face p is
+   multiplied by ``area_p / mean area`` and the pairwise weight by ``length / mean
+   length`` (COSEG meshes put a few huge triangles on a flat seat and thousands of small
+   ones on a curved back; an unweighted sum would let the seat be mislabelled for free).
 
 3. **The MRF solver.**  Alpha-expansion (Boykov, Veksler, Zabih 2001) over the labels, each
    expansion move an exact s-t minimum cut: by PyMaxflow (Boykov-Kolmogorov) when it is
@@ -69,6 +95,13 @@ __all__ = [
     "merge_latent_functions",
     "shape_subspaces",
     "unary_potentials",
+    "latent_face_embedding",
+    "spherical_kmeans",
+    "cosine_silhouette",
+    "consistent_parts",
+    "prototype_unaries",
+    "spectral_signature",
+    "merge_instances",
     "face_adjacency",
     "potts_energy",
     "alpha_expansion",
@@ -220,6 +253,205 @@ def unary_potentials(face_coeffs: np.ndarray, subspaces: Sequence[np.ndarray]) -
 
 
 # --------------------------------------------------------------------------------------------
+# 2a. Splitting the consistent subspaces by spatial coherence (our addition to 5.1)
+# --------------------------------------------------------------------------------------------
+
+
+def latent_face_embedding(
+    Y_i: np.ndarray,
+    face_coeffs: np.ndarray,
+    *,
+    evals: np.ndarray | None = None,
+    heat: float = 8.0,
+) -> np.ndarray:
+    """Unit latent coordinates of every (heat-smoothed) face indicator of one shape.
+
+    Row p is ``x_p / ||x_p||`` with ``x_p = Y_i exp(-heat Lambda_i / lambda_max) f_p``: the
+    face indicator ``f_p`` of (16), low-pass filtered by the heat operator of shape i
+    (eigenvalues relative to the largest one, so the filter is scale-free), carried to
+    the latent space by ``Y_i``.  Because ``X_ij = Y_j^+ Y_i``, a function of shape i and
+    its image on shape j have the same latent coordinates wherever the network is
+    consistent: faces of corresponding parts on different shapes get nearby rows, so the
+    rows of all shapes can be clustered together (:func:`consistent_parts`).
+
+    Parameters
+    ----------
+    Y_i : array (L, K)
+        The latent map of shape i (padded columns beyond the K_i of ``face_coeffs`` ignored).
+    face_coeffs : array (F, K_i)
+        Face indicator coefficients (any per-face scale).
+    evals : array (K_i,), optional
+        Laplacian eigenvalues of shape i's basis; without them no smoothing.
+    heat : float
+        Diffusion time in units of ``1 / lambda_max`` (0: no smoothing).
+
+    Returns
+    -------
+    array (F, L), rows of unit length (zero rows stay zero)
+    """
+    f = np.asarray(face_coeffs, dtype=float)
+    K = f.shape[1]
+    if evals is not None and heat > 0:
+        lam = np.asarray(evals, dtype=float)[:K]
+        top = float(lam.max()) if lam.size else 0.0
+        if top > 0:
+            f = f * np.exp(-heat * np.clip(lam, 0.0, None) / top)
+    x = f @ np.asarray(Y_i, dtype=float)[:, :K].T
+    nrm = np.linalg.norm(x, axis=1, keepdims=True)
+    return x / np.where(nrm > 0, nrm, 1.0)
+
+
+def spherical_kmeans(
+    X: np.ndarray, k: int, *, weights: np.ndarray | None = None, seed: int = 0,
+    n_init: int = 8, max_iter: int = 100,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Weighted spherical k-means (Dhillon & Modha 2001) with k-means++ seeding.
+
+    Maximizes ``sum_p w_p cos(x_p, mu_{c(p)})`` over unit centres; best of ``n_init`` runs.
+
+    Returns
+    -------
+    centres : array (k, d), unit rows
+    labels : int64 array (n,)
+    objective : float, the weighted mean cosine to the assigned centre
+    """
+    X = np.asarray(X, dtype=float)
+    n = len(X)
+    if not 1 <= k <= n:
+        raise ValueError(f"k = {k} for {n} points")
+    w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+    w = w / w.sum()
+    rng = np.random.default_rng(seed)
+    best = None
+    for _ in range(n_init):
+        C = [X[rng.choice(n, p=w)]]
+        for _ in range(1, k):
+            d = np.clip(1.0 - np.max(X @ np.array(C).T, axis=1), 0.0, None) * w
+            C.append(X[rng.choice(n, p=d / d.sum())] if d.sum() > 0 else X[rng.choice(n)])
+        C = np.array(C)
+        lab = np.argmax(X @ C.T, axis=1)
+        for _ in range(max_iter):
+            M = np.zeros_like(C)
+            np.add.at(M, lab, w[:, None] * X)
+            nm = np.linalg.norm(M, axis=1, keepdims=True)
+            C = np.where(nm > 0, M / np.where(nm > 0, nm, 1.0), C)
+            new = np.argmax(X @ C.T, axis=1)
+            if np.array_equal(new, lab):
+                break
+            lab = new
+        obj = float(np.sum(w * np.sum(X * C[lab], axis=1)))
+        if best is None or obj > best[2] + 1e-12:
+            best = (C, lab.astype(np.int64), obj)
+    return best
+
+
+def cosine_silhouette(X: np.ndarray, labels: np.ndarray, *, chunk: int = 1024) -> float:
+    """Mean silhouette (Rousseeuw 1987) of a clustering under the cosine distance.
+
+    ``s(p) = (b - a) / max(a, b)`` with ``a`` the mean distance of p to its own cluster and
+    ``b`` the smallest mean distance to another cluster; singletons count 0.  1: tight,
+    separated clusters; below 0.25: no substantial structure (Kaufman & Rousseeuw 1990).
+    """
+    X = np.asarray(X, dtype=float)
+    lab = np.asarray(labels, dtype=np.int64)
+    ks, lab = np.unique(lab, return_inverse=True)
+    if len(ks) < 2:
+        return 0.0
+    cnt = np.bincount(lab, minlength=len(ks)).astype(float)
+    out = np.zeros(len(X))
+    onehot = np.zeros((len(X), len(ks)))
+    onehot[np.arange(len(X)), lab] = 1.0
+    for a in range(0, len(X), chunk):
+        D = 1.0 - X[a:a + chunk] @ X.T  # (c, n)
+        S = D @ onehot  # summed distance to each cluster
+        own = lab[a:a + chunk]
+        r = np.arange(len(own))
+        c_own = cnt[own]
+        ain = np.where(c_own > 1, S[r, own] / np.maximum(c_own - 1, 1), 0.0)
+        mean = S / cnt[None, :]
+        mean[r, own] = np.inf
+        b = mean.min(axis=1)
+        s = np.where(c_own > 1, (b - ain) / np.maximum(np.maximum(ain, b), 1e-300), 0.0)
+        out[a:a + chunk] = s
+    return float(out.mean())
+
+
+def consistent_parts(
+    embeddings: Sequence[np.ndarray],
+    face_areas: Sequence[np.ndarray] | None = None,
+    *,
+    max_parts: int = 8,
+    n_parts: int | None = None,
+    samples_per_shape: int = 300,
+    max_samples: int = 20000,
+    min_silhouette: float = 0.25,
+    silhouette_samples: int = 4000,
+    seed: int = 0,
+) -> tuple[np.ndarray, dict]:
+    """Consistent part prototypes: clusters of the latent face coordinates of all shapes.
+
+    Faces are drawn per shape with probability proportional to area (every shape gets the
+    same number, so each counts equally), their rows of :func:`latent_face_embedding` are
+    pooled and clustered by :func:`spherical_kmeans` for ``k = 2 .. max_parts``; the ``k``
+    with the largest :func:`cosine_silhouette` wins, or a single part when no ``k`` reaches
+    ``min_silhouette``.  The number of parts is thus read off the collection.  Each centre
+    ``mu_k`` is a unit latent vector: the part's prototype, the same on every shape, so a
+    face labelled k on shape i and one labelled k on shape j lie in the same part.
+
+    Returns
+    -------
+    centres : array (P, L)
+    info : dict
+        ``silhouette`` ({k: value}), ``objective`` ({k: mean cosine}), ``n_samples``.
+    """
+    N = len(embeddings)
+    if N == 0:
+        raise ValueError("no shapes")
+    rng = np.random.default_rng(seed)
+    per = max(8, min(int(samples_per_shape), int(max_samples) // N))
+    rows = []
+    for s, E in enumerate(embeddings):
+        E = np.asarray(E, dtype=float)
+        if len(E) == 0:
+            continue
+        a = None if face_areas is None else np.asarray(face_areas[s], dtype=float)
+        p = None if a is None or a.sum() <= 0 else a / a.sum()
+        rows.append(E[rng.choice(len(E), per, replace=True, p=p)])
+    X = np.concatenate(rows)
+    X = X[np.linalg.norm(X, axis=1) > 0]
+    sil_idx = rng.choice(len(X), min(len(X), int(silhouette_samples)), replace=False)
+    info: dict = {"silhouette": {}, "objective": {}, "n_samples": int(len(X))}
+    if n_parts is not None:
+        C, _, obj = spherical_kmeans(X, int(n_parts), seed=seed)
+        info["objective"][int(n_parts)] = obj
+        return C, info
+    best_s, best_C = -np.inf, None
+    for k in range(2, max(2, int(max_parts)) + 1):
+        if k > len(X):
+            break
+        C, _, obj = spherical_kmeans(X, k, seed=seed)
+        sil = cosine_silhouette(X[sil_idx], np.argmax(X[sil_idx] @ C.T, axis=1))
+        info["silhouette"][k], info["objective"][k] = sil, obj
+        if sil > best_s:
+            best_s, best_C = sil, C
+    if best_C is None or best_s < min_silhouette:
+        C, _, obj = spherical_kmeans(X, 1, seed=seed)
+        info["objective"][1] = obj
+        return C, info
+    return best_C, info
+
+
+def prototype_unaries(embedding: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """``phi_p(k) = 1 - cos(x_p, mu_k)``: the (16)-type distance of face p to part k.
+
+    ``1 - cos = ||x_p - mu_k||^2 / 2`` for unit vectors: the squared distance of the face's
+    latent coordinates to the part's prototype direction, the quantity the clustering of
+    :func:`consistent_parts` minimizes.  Values in [0, 2].
+    """
+    return 1.0 - np.asarray(embedding, dtype=float) @ np.asarray(centres, dtype=float).T
+
+
+# --------------------------------------------------------------------------------------------
 # 2b. Face adjacency and pairwise weights (17)
 # --------------------------------------------------------------------------------------------
 
@@ -247,7 +479,9 @@ def face_adjacency(
     knn_weight: float = 1.0,
     theta_min_deg: float = 5.0,
     weld_tol: float = 1e-9,
-) -> tuple[np.ndarray, np.ndarray]:
+    convex_factor: float = 1.0,
+    return_lengths: bool = False,
+) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Adjacent face pairs and the pairwise weights of (17).
 
     Parameters
@@ -264,11 +498,23 @@ def face_adjacency(
         ``"knn"``.
     theta_min_deg : float
         Clip of the normal angle, so that coplanar faces get a finite weight.
+    convex_factor : float
+        ``eta``: the angle of a *convex* edge is multiplied by ``eta`` before the weight is
+        taken (1: the paper's unsigned angle).  Part boundaries follow concave creases (the
+        minima rule of Hoffman & Richards 1984); the sides of a box-shaped leg are convex
+        and should not attract a cut (the paper's remark on chair legs in section 2).
+        Katz & Tal 2003 and Golovinskiy & Funkhouser 2008 use ``eta`` = 0.1-0.2.  An edge
+        is convex when the centroid of the neighbour face lies behind the face's plane
+        (needs consistently outward-oriented faces; not used by ``fmapflow coseg``).
+    return_lengths : bool
+        Also return the length of each shared edge (the kNN mode: the mean centroid
+        distance of the pair's two faces to each other, per pair).
 
     Returns
     -------
     edges : int64 array (E, 2), each unordered pair once with ``edges[:, 0] < edges[:, 1]``
     weights : float array (E,), >= 0
+    lengths : float array (E,), only with ``return_lengths``
     """
     V = np.asarray(vertices, dtype=float)
     Fc = np.asarray(faces, dtype=np.int64)
@@ -313,8 +559,16 @@ def face_adjacency(
             nn = np.linalg.norm(n, axis=1, keepdims=True)
             n = n / np.where(nn > 0, nn, 1.0)
             cos = np.clip(np.sum(n[ij[:, 0]] * n[ij[:, 1]], axis=1), -1.0, 1.0)
-            theta = np.clip(np.arccos(cos), np.deg2rad(theta_min_deg), np.pi)
-            return ij.astype(np.int64), -np.log(theta / np.pi)
+            theta = np.arccos(cos)
+            if convex_factor != 1.0 and len(ij):
+                cent = V[Fc].mean(axis=1)
+                convex = np.sum((cent[ij[:, 1]] - cent[ij[:, 0]]) * n[ij[:, 0]], axis=1) < 0
+                theta = np.where(convex, convex_factor * theta, theta)
+            theta = np.clip(theta, np.deg2rad(theta_min_deg), np.pi)
+            w = -np.log(theta / np.pi)
+            if not return_lengths:
+                return ij.astype(np.int64), w
+            return ij.astype(np.int64), w, _shared_edge_lengths(Fw, Fc, V, ij)
     # kNN adjacency by centroid distance
     cent = V[Fc].mean(axis=1)
     k = min(knn + 1, nF)
@@ -325,7 +579,27 @@ def face_adjacency(
     ij = ij[ij[:, 0] != ij[:, 1]]
     ij.sort(axis=1)
     ij = np.unique(ij, axis=0)
-    return ij.astype(np.int64), np.full(len(ij), float(knn_weight))
+    w = np.full(len(ij), float(knn_weight))
+    if not return_lengths:
+        return ij.astype(np.int64), w
+    return ij.astype(np.int64), w, np.linalg.norm(cent[ij[:, 0]] - cent[ij[:, 1]], axis=1)
+
+
+def _shared_edge_lengths(Fw: np.ndarray, Fc: np.ndarray, V: np.ndarray,
+                         ij: np.ndarray) -> np.ndarray:
+    """Length of the edge shared by faces ``ij[:, 0]`` and ``ij[:, 1]`` (welded corner ids
+    ``Fw``, original corner ids ``Fc``)."""
+    if len(ij) == 0:
+        return np.zeros(0)
+    A, B = Fw[ij[:, 0]], Fw[ij[:, 1]]
+    shared = (A[:, :, None] == B[:, None, :]).any(axis=2)  # (E, 3): corners of A also in B
+    out = np.zeros(len(ij))
+    two = shared.sum(axis=1) >= 2
+    k = np.argsort(~shared[two], axis=1, kind="stable")[:, :2]
+    rows = np.flatnonzero(two)
+    a = np.take_along_axis(Fc[ij[two, 0]], k, axis=1)  # the two shared corners of face A
+    out[rows] = np.linalg.norm(V[a[:, 0]] - V[a[:, 1]], axis=1)
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -498,6 +772,116 @@ def brute_force_potts(unary, edges, weights) -> tuple[np.ndarray, float]:
 # --------------------------------------------------------------------------------------------
 
 
+def spectral_signature(
+    face_coeffs: np.ndarray, evals: np.ndarray, *, times: Sequence[float] = (1, 4, 16, 64)
+) -> np.ndarray:
+    """Intrinsic per-face signature: log fraction of the face's spectral energy kept by heat.
+
+    Column t is ``log(sum_k exp(-t lambda_k / lambda_max) c_pk^2 / sum_k c_pk^2)`` for the
+    face indicator coefficients ``c_p``: a normalized heat kernel signature (Sun, Ovsjanikov
+    & Guibas 2009) of the face, invariant to isometries of the shape, hence equal on the
+    mirror-symmetric instances of a part (left and right legs), and to the shape's scale.
+
+    Returns
+    -------
+    array (F, len(times)), values <= 0
+    """
+    c = np.asarray(face_coeffs, dtype=float)
+    K = c.shape[1]
+    lam = np.clip(np.asarray(evals, dtype=float)[:K], 0.0, None)
+    top = float(lam.max()) if lam.size else 0.0
+    lam = lam / top if top > 0 else lam
+    e2 = c**2
+    tot = np.maximum(e2.sum(axis=1), 1e-300)
+    cols = [np.maximum((e2 * np.exp(-float(t) * lam)).sum(axis=1) / tot, 1e-300)
+            for t in times]
+    return np.log(np.stack(cols, axis=1))
+
+
+def merge_instances(
+    assignments: Sequence[np.ndarray],
+    signatures: Sequence[np.ndarray],
+    face_areas: Sequence[np.ndarray] | None,
+    n_prototypes: int,
+    *,
+    max_effect: float = 0.3,
+    max_area_ratio: float = 0.25,
+) -> tuple[list[list[int]], np.ndarray]:
+    """Merge prototypes that are instances of one part (left and right legs).
+
+    Spatial clustering in the latent space separates the repeated instances of a part,
+    which sit in different places (the four legs of a chair), although they are the same
+    part to a user and to the paper's criterion (14) (they always co-exist).  Instances are
+    intrinsically alike: their faces have the same distribution of
+    :func:`spectral_signature`.  Clusters are merged by average linkage on the effect size
+    (Cohen's d) of the difference of their area-weighted mean signatures,
+
+        d(a, b) = ||m_a - m_b|| / sqrt((s_a^2 + s_b^2) / 2),
+
+    ``s`` the area-weighted root mean square spread of a cluster's signatures about ``m``,
+    while the smallest linkage is below ``max_effect`` (default 0.3: between Cohen's
+    "small" 0.2 and "medium" 0.5 effects; 0 disables merging).  Instances are also
+    congruent, so they cover the same area on each shape: two clusters are merged only if
+    the median over the shapes holding both (more than 1 % of the area each) of
+    ``|log(area_a / area_b)|`` is below ``max_area_ratio`` (default 0.25: areas within
+    about 28 %; average linkage too).  Intrinsic likeness alone would merge the seat and
+    the back of a chair made of boards; equal areas alone would merge unrelated parts.
+
+    Parameters
+    ----------
+    assignments : N int arrays (F_s,)
+        Nearest prototype of every face.
+    signatures : N arrays (F_s, T)
+    face_areas : N arrays (F_s,) or None
+    n_prototypes : int
+
+    Returns
+    -------
+    parts : list of lists of prototype indices (every prototype in exactly one)
+    effect : array (P0, P0), the pairwise d
+    area_ratio : array (P0, P0), the median absolute log area ratios (inf: never together)
+    """
+    k = int(n_prototypes)
+    T = np.asarray(signatures[0]).shape[1]
+    mass, s1, s2 = np.zeros(k), np.zeros((k, T)), np.zeros((k, T))
+    per = np.zeros((len(assignments), k))
+    for s, z in enumerate(assignments):
+        H = np.asarray(signatures[s], dtype=float)
+        a = np.ones(len(z)) if face_areas is None else np.asarray(face_areas[s], dtype=float)
+        a = a / a.sum() if a.sum() > 0 else a
+        np.add.at(mass, z, a)
+        np.add.at(per[s], z, a)
+        np.add.at(s1, z, a[:, None] * H)
+        np.add.at(s2, z, a[:, None] * H**2)
+    m = s1 / np.maximum(mass, 1e-300)[:, None]
+    var = np.clip(s2 / np.maximum(mass, 1e-300)[:, None] - m**2, 0.0, None).sum(axis=1)
+    pooled = np.sqrt((var[:, None] + var[None, :]) / 2.0)
+    dist = np.linalg.norm(m[:, None] - m[None, :], axis=2)
+    effect = np.where(pooled > 0, dist / np.where(pooled > 0, pooled, 1.0), np.inf)
+    np.fill_diagonal(effect, 0.0)
+    ratio = np.full((k, k), np.inf)
+    for a_ in range(k):
+        for b_ in range(k):
+            both = (per[:, a_] > 0.01) & (per[:, b_] > 0.01)
+            if both.any():
+                ratio[a_, b_] = float(np.median(np.abs(np.log(per[both, a_] / per[both, b_]))))
+    parts = [[j] for j in range(k)]
+    while len(parts) > 1:
+        best = None
+        for x in range(len(parts)):
+            for y in range(x + 1, len(parts)):
+                blk = np.ix_(parts[x], parts[y])
+                d, r = float(np.mean(effect[blk])), float(np.mean(ratio[blk]))
+                if d < max_effect and r < max_area_ratio and (best is None or d < best[0]):
+                    best = (d, x, y)
+        if best is None:
+            break
+        _, x, y = best
+        parts[x] = sorted(parts[x] + parts[y])
+        del parts[y]
+    return sorted(parts, key=lambda g: g[0]), effect, ratio
+
+
 @dataclass(frozen=True, eq=False)
 class CosegResult:
     """Output of :func:`cosegment`.
@@ -505,20 +889,55 @@ class CosegResult:
     Attributes
     ----------
     labels : list of N int64 arrays (F_s,)
-        Face labels; label g means group ``groups[g]``: the same label is the same part on
-        every shape.  -1 only on a shape that contains no group (then every face).
+        Face labels in ``range(n_parts)``: the same label is the same part on every shape.
+        -1 on shapes left out of the MRF (``mrf_shapes``) or containing no part.
     groups : list of lists of int
-        The consistent functional subspaces (latent indices), from (14).
-    presence : bool array (N, G)
-        Group g is a label of shape s.
+        The consistent functional subspaces of (14) (latent indices).
+    presence : bool array (N, P)
+        Part k is a label of shape s (method ``"subspaces"``: the shape contains the group;
+        ``"refined"``: the MRF gave it some face).
     energies : float array (N,)
-        The MRF energy (15) reached on every shape.
+        The MRF energy (15) reached on every shape (with the weights actually used).
+    parts : list of lists of int
+        Label k's definition: for ``"subspaces"`` ``[k]`` (group k); for ``"refined"`` the
+        prototypes (rows of ``prototypes``) merged into part k.
+    prototypes : array (P0, L) or None
+        Unit latent prototypes of :func:`consistent_parts` (``"refined"`` only).
+    info : dict
+        Diagnostics: the method, the silhouettes per k, the instance-merging effects.
     """
 
     labels: list
     groups: list
     presence: np.ndarray
     energies: np.ndarray
+    parts: list = None  # type: ignore[assignment]
+    prototypes: np.ndarray | None = None
+    info: dict = None  # type: ignore[assignment]
+
+    @property
+    def n_parts(self) -> int:
+        """Number of labels (parts)."""
+        return len(self.parts) if self.parts is not None else len(self.groups)
+
+
+def _mrf_weights(unary, weights, areas, lengths):
+    """Area-weighted unaries and length-weighted pairwise terms (both mean 1 factors)."""
+    U = np.asarray(unary, dtype=float)
+    w = np.asarray(weights, dtype=float).ravel()
+    if areas is not None:
+        a = np.asarray(areas, dtype=float)
+        if a.shape != (U.shape[0],):
+            raise ValueError(f"{a.size} face areas for {U.shape[0]} faces")
+        mean = a.mean() if a.size and a.mean() > 0 else 1.0
+        U = U * (a / mean)[:, None]
+    if lengths is not None:
+        ln = np.asarray(lengths, dtype=float).ravel()
+        if ln.shape != w.shape:
+            raise ValueError(f"{ln.size} edge lengths for {w.size} edges")
+        pos = ln[ln > 0]
+        w = w * (ln / pos.mean() if pos.size else 1.0)
+    return U, w
 
 
 def cosegment(
@@ -527,6 +946,7 @@ def cosegment(
     adjacency: Sequence[np.ndarray],
     weights: Sequence[np.ndarray],
     *,
+    method: str = "refined",
     support: np.ndarray | None = None,
     support_tol: float = 0.1,
     threshold: float = 0.9,
@@ -534,6 +954,17 @@ def cosegment(
     rank_tol: float = 1e-2,
     backend: str = "auto",
     max_sweeps: int = 20,
+    evals: Sequence[np.ndarray] | None = None,
+    face_areas: Sequence[np.ndarray] | None = None,
+    edge_lengths: Sequence[np.ndarray] | None = None,
+    heat: float = 8.0,
+    max_parts: int = 8,
+    n_parts: int | None = None,
+    merge_effect: float = 0.3,
+    merge_area_ratio: float = 0.25,
+    samples_per_shape: int = 300,
+    mrf_shapes: Sequence[int] | None = None,
+    seed: int = 0,
 ) -> CosegResult:
     """Consistent co-segmentation of the shapes of a map network (paper section 5.1).
 
@@ -548,50 +979,137 @@ def cosegment(
         Adjacent face pairs (:func:`face_adjacency`).
     weights : sequence of N arrays (E_s,)
         Pairwise weights of (17) (:func:`face_adjacency`).
+    method : {"refined", "subspaces"}
+        ``"subspaces"``: the paper's 5.1 as written: labels are the groups of (14), unary
+        (16) the distance of the face indicator to each group's subspace.  ``"refined"``
+        (default): the groups of (14) are computed and reported, then the span of the
+        consistent latent functions is split by spatial coherence: the heat-smoothed face
+        indicators of every shape, carried to the latent space
+        (:func:`latent_face_embedding`), are clustered jointly
+        (:func:`consistent_parts`, the number of clusters by the silhouette), clusters
+        that are instances of one part are merged (:func:`merge_instances`), and the MRF
+        (15) takes as unary the (16)-type distance of each face to its nearest prototype
+        of each part (:func:`prototype_unaries`).  (14) alone cannot separate parts that
+        are present on the same shapes (seat and back of every chair): the paper notes
+        that it then returns one segment; the refinement gives them separate labels while
+        keeping one label space for the whole collection.
     support : bool array (N, L), optional
-        Latent functions present on each shape; default ``net.support(tol=support_tol)``
-        when ``net`` has it, else row norms of Y above ``support_tol`` times the largest.
+        Latent functions present on each shape; default row norms of Y above
+        ``support_tol`` times the largest (as :meth:`MapNetwork.support`).
     threshold : float
         Merging threshold of (14) (paper: 0.9).
     smoothness : float
         Factor on the pairwise term (1: the paper's energy).
     rank_tol : float
-        See :func:`shape_subspaces`.
+        See :func:`shape_subspaces` (``"subspaces"``).
     backend, max_sweeps
         See :func:`alpha_expansion`.
+    evals : sequence of N arrays (K_s,), optional
+        Laplacian eigenvalues of every basis: heat smoothing of the embedding and the
+        signatures of :func:`merge_instances` (``"refined"``; without them neither).
+    face_areas : sequence of N arrays (F_s,), optional
+        Face areas: area-proportional face sampling for the clustering, and the unary of
+        face p multiplied by ``area_p / mean area`` so that (15) measures area, not face
+        counts (meshes with a few large faces on flat parts and many small ones elsewhere).
+    edge_lengths : sequence of N arrays (E_s,), optional
+        Shared edge lengths (:func:`face_adjacency` ``return_lengths``): the pairwise term
+        multiplied by ``length / mean length``, so (17) integrates along the cut.
+    heat, max_parts, n_parts, samples_per_shape
+        See :func:`latent_face_embedding` and :func:`consistent_parts` (``n_parts`` forces
+        the number of clusters).
+    merge_effect, merge_area_ratio : float
+        ``max_effect`` and ``max_area_ratio`` of :func:`merge_instances` (0: no merging).
+    mrf_shapes : sequence of int, optional
+        Shapes whose MRF is solved (default all); the parts still come from all shapes.
+    seed : int
+        Seed of the face sampling and of k-means.
 
     Returns
     -------
     CosegResult
     """
+    if method not in ("refined", "subspaces"):
+        raise ValueError(f"method must be 'refined' or 'subspaces', got {method!r}")
     Y = np.asarray(net.Y, dtype=float)
     Yp = np.asarray(net.Y_pinv, dtype=float)
     ks = np.asarray(getattr(net, "basis_sizes", np.full(Y.shape[0], Y.shape[2])))
     N = Y.shape[0]
     if not (len(face_indicator_coeffs) == len(adjacency) == len(weights) == N):
         raise ValueError(f"need {N} face-coefficient, adjacency and weight arrays")
+    for name, seq in (("evals", evals), ("face_areas", face_areas),
+                      ("edge_lengths", edge_lengths)):
+        if seq is not None and len(seq) != N:
+            raise ValueError(f"need {N} {name} arrays, got {len(seq)}")
     if support is None:
         norms = np.linalg.norm(Y, axis=2)
         top = norms.max(axis=1, keepdims=True)
         support = norms > support_tol * np.where(top > 0, top, np.inf)
     support = np.asarray(support, dtype=bool)
     groups = merge_latent_functions(support, threshold=threshold)
-    presence = group_presence(support, groups) if groups else np.zeros((N, 0), dtype=bool)
-    labels, energies = [], np.zeros(N)
+    todo = set(range(N)) if mrf_shapes is None else {int(s) for s in mrf_shapes}
+    fcs = []
     for s in range(N):
-        Ks = int(ks[s])
         fc = np.asarray(face_indicator_coeffs[s], dtype=float)
-        if fc.ndim != 2 or fc.shape[1] != Ks:
-            raise ValueError(f"shape {s}: face coefficients must be (F, {Ks}), got {fc.shape}")
-        mine = np.flatnonzero(presence[s])
-        if mine.size == 0:
-            labels.append(np.full(fc.shape[0], -1, dtype=np.int64))
+        if fc.ndim != 2 or fc.shape[1] != int(ks[s]):
+            raise ValueError(f"shape {s}: face coefficients must be (F, {int(ks[s])}), "
+                             f"got {fc.shape}")
+        fcs.append(fc)
+    area = (lambda s: None) if face_areas is None else (lambda s: face_areas[s])
+    length = (lambda s: None) if edge_lengths is None else (lambda s: edge_lengths[s])
+    labels, energies = [], np.zeros(N)
+
+    if method == "subspaces":
+        presence = (group_presence(support, groups) if groups
+                    else np.zeros((N, 0), dtype=bool))
+        for s in range(N):
+            mine = np.flatnonzero(presence[s])
+            if mine.size == 0 or s not in todo:
+                labels.append(np.full(fcs[s].shape[0], -1, dtype=np.int64))
+                continue
+            Ks = int(ks[s])
+            subs = shape_subspaces(Yp[s, :Ks], [groups[g] for g in mine], rank_tol=rank_tol)
+            U, w = _mrf_weights(unary_potentials(fcs[s], subs), weights[s], area(s), length(s))
+            e = np.asarray(adjacency[s], dtype=np.int64).reshape(-1, 2)
+            z = alpha_expansion(U, e, smoothness * w, backend=backend, max_sweeps=max_sweeps)
+            energies[s] = potts_energy(U, e, smoothness * w, z)
+            labels.append(mine[z].astype(np.int64))
+        return CosegResult(labels=labels, groups=groups, presence=presence,
+                           energies=energies, parts=[[g] for g in range(len(groups))],
+                           prototypes=None, info={"method": method})
+
+    # "refined": split the consistent latent span by spatial coherence
+    rows = sorted({int(x) for g in groups for x in g})
+    if not rows:
+        raise ValueError("no latent function is present on any shape")
+    ev = (lambda s: None) if evals is None else (lambda s: evals[s])
+    E = [latent_face_embedding(Y[s][rows], fcs[s], evals=ev(s), heat=heat) for s in range(N)]
+    C, info = consistent_parts(E, face_areas, max_parts=max_parts, n_parts=n_parts,
+                               samples_per_shape=samples_per_shape, seed=seed)
+    assign = [np.argmax(E[s] @ C.T, axis=1) for s in range(N)]
+    if evals is not None and merge_effect > 0 and len(C) > 1:
+        sig = [spectral_signature(fcs[s], evals[s]) for s in range(N)]
+        parts, effect, ratio = merge_instances(assign, sig, face_areas, len(C),
+                                               max_effect=merge_effect,
+                                               max_area_ratio=merge_area_ratio)
+        info["merge_effect"] = effect.round(4).tolist()
+        info["merge_area_ratio"] = ratio.round(4).tolist()
+    else:
+        parts = [[j] for j in range(len(C))]
+    info.update({"method": method, "n_prototypes": int(len(C)), "latent_rows": len(rows),
+                 "heat": float(heat)})
+    P = len(parts)
+    presence = np.zeros((N, P), dtype=bool)
+    for s in range(N):
+        if s not in todo or fcs[s].shape[0] == 0:
+            labels.append(np.full(fcs[s].shape[0], -1, dtype=np.int64))
             continue
-        subs = shape_subspaces(Yp[s, :Ks], [groups[g] for g in mine], rank_tol=rank_tol)
-        U = unary_potentials(fc, subs)
+        U0 = prototype_unaries(E[s], C)
+        U = np.stack([U0[:, g].min(axis=1) for g in parts], axis=1)
+        U, w = _mrf_weights(U, weights[s], area(s), length(s))
         e = np.asarray(adjacency[s], dtype=np.int64).reshape(-1, 2)
-        w = smoothness * np.asarray(weights[s], dtype=float).ravel()
-        z = alpha_expansion(U, e, w, backend=backend, max_sweeps=max_sweeps)
-        energies[s] = potts_energy(U, e, w, z)
-        labels.append(mine[z].astype(np.int64))
-    return CosegResult(labels=labels, groups=groups, presence=presence, energies=energies)
+        z = alpha_expansion(U, e, smoothness * w, backend=backend, max_sweeps=max_sweeps)
+        energies[s] = potts_energy(U, e, smoothness * w, z)
+        labels.append(z.astype(np.int64))
+        presence[s, np.unique(z)] = True
+    return CosegResult(labels=labels, groups=groups, presence=presence, energies=energies,
+                       parts=parts, prototypes=C, info=info)

@@ -25,9 +25,14 @@ mass-orthonormal mesh basis), up to a scale that :func:`cosegment` normalizes aw
 faces at once: one (F, K) x (K, K) product.
 
 ``shapes=N`` limits the MRFs to the first N shapes of the network (for speed): the groups
-still come from the whole network (the other shapes take part with one dummy face each, so
-the merging of (14) sees every shape), and the labels of the N shapes are those a full run
-gives.
+of (14) and the part prototypes still come from the whole network (the face coefficients
+of every shape are read), so the labels of the N shapes are those a full run gives.
+
+Method (see :func:`fmapflow.apps.coseg.cosegment`): ``"refined"`` (default) splits the
+consistent latent span into parts by joint clustering of the heat-smoothed face
+indicators of all shapes in the latent space, merges intrinsically identical clusters
+(repeated instances), and solves (15) with area-weighted unaries and length-weighted (17);
+``"subspaces"`` is the paper's 5.1 as written (labels = the groups of (14)).
 """
 
 from __future__ import annotations
@@ -54,9 +59,10 @@ def shape_coseg_inputs(st, shape_id: str) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``coeffs`` (F, K) face indicator coefficients, ``edges`` (E, 2) and ``weights`` (E,)
-        from :func:`fmapflow.apps.coseg.face_adjacency`, the cleaned mesh ``vertices`` /
-        ``faces``, ``source_face_ids`` (or None) and ``n_file_faces``.
+        ``coeffs`` (F, K) face indicator coefficients, ``edges`` (E, 2), ``weights`` (E,)
+        and ``lengths`` (E,) from :func:`fmapflow.apps.coseg.face_adjacency`, face
+        ``areas`` (F,), the basis eigenvalues ``evals`` (K,), the cleaned mesh
+        ``vertices`` / ``faces``, ``source_face_ids`` (or None) and ``n_file_faces``.
     """
     from ..geometry import load_shape
     from ..geometry.mesh import _read_trimesh
@@ -82,13 +88,14 @@ def shape_coseg_inputs(st, shape_id: str) -> dict[str, Any]:
     gram = Phi.T @ (a[:, None] * Phi)
     corner_mean = Phi[F].mean(axis=1)  # (F, K)
     coeffs = corner_mean @ np.linalg.pinv(gram, rcond=1e-10, hermitian=True)
-    edges, weights = face_adjacency(V, F)
+    edges, weights, lengths = face_adjacency(V, F, return_lengths=True)
     if shape.source_face_ids is None:
         n_file = shape.n_faces
     else:  # the loaded triangle list, trailing removed faces included
         n_file = int(len(_read_trimesh(Path(path)).faces))
-    return {"coeffs": coeffs, "edges": edges, "weights": weights, "vertices": V, "faces": F,
-            "source_face_ids": shape.source_face_ids, "n_file_faces": n_file}
+    return {"coeffs": coeffs, "edges": edges, "weights": weights, "lengths": lengths,
+            "areas": fa, "evals": np.asarray(basis.evals, dtype=float), "vertices": V,
+            "faces": F, "source_face_ids": shape.source_face_ids, "n_file_faces": n_file}
 
 
 def _file_labels(labels: np.ndarray, inp: dict) -> np.ndarray:
@@ -104,8 +111,20 @@ def _file_labels(labels: np.ndarray, inp: dict) -> np.ndarray:
 
 
 def cosegment_run(store, *, threshold: float = 0.9, smoothness: float = 1.0,
-                  shapes: int | None = None, backend: str = "auto") -> dict[str, Any]:
+                  shapes: int | None = None, backend: str = "auto", method: str = "refined",
+                  **options) -> dict[str, Any]:
     """Co-segment the shapes of a finished run (module docstring).
+
+    Parameters
+    ----------
+    store : path or RunStore
+    threshold, smoothness, backend, method
+        See :func:`fmapflow.apps.coseg.cosegment`.
+    shapes : int, optional
+        Solve the MRFs of the first N shapes only (the parts still come from all shapes).
+    **options
+        Further keyword options of :func:`~fmapflow.apps.coseg.cosegment` (``heat``,
+        ``max_parts``, ``n_parts``, ``merge_effect``, ``seed``, ...).
 
     Returns
     -------
@@ -129,33 +148,42 @@ def cosegment_run(store, *, threshold: float = 0.9, smoothness: float = 1.0,
     n_use = len(all_ids) if shapes is None else min(int(shapes), len(all_ids))
     ids = all_ids[:n_use]
     t1 = time.perf_counter()
-    inputs = {sid: shape_coseg_inputs(st, sid) for sid in ids}
+    # every shape's face coefficients take part in the parts (all methods see the whole
+    # network); the MRFs are solved for the first n_use shapes only
+    inputs = {sid: shape_coseg_inputs(st, sid) for sid in all_ids}
     t2 = time.perf_counter()
-    ks = np.asarray(net.basis_sizes)
-    coeffs, adj, wts = [], [], []
-    for s, sid in enumerate(all_ids):
-        if sid in inputs:
-            coeffs.append(inputs[sid]["coeffs"])
-            adj.append(inputs[sid]["edges"])
-            wts.append(inputs[sid]["weights"])
-        else:  # takes part in the grouping only: one dummy face, no edges
-            dummy = np.zeros((1, int(ks[s])))
-            dummy[0, 0] = 1.0
-            coeffs.append(dummy)
-            adj.append(np.zeros((0, 2), dtype=np.int64))
-            wts.append(np.zeros(0))
+    seq = [inputs[sid] for sid in all_ids]
     try:
-        res = cosegment(net, coeffs, adj, wts, threshold=threshold, smoothness=smoothness,
-                        backend=backend)
+        res = cosegment(
+            net, [d["coeffs"] for d in seq], [d["edges"] for d in seq],
+            [d["weights"] for d in seq], method=method, threshold=threshold,
+            smoothness=smoothness, backend=backend, evals=[d["evals"] for d in seq],
+            face_areas=[d["areas"] for d in seq], edge_lengths=[d["lengths"] for d in seq],
+            mrf_shapes=range(n_use), **options)
     except ValueError as exc:
         raise InputError(f"co-segmentation failed: {exc}") from None
     t3 = time.perf_counter()
     file_labels = {sid: _file_labels(res.labels[s], inputs[sid]) for s, sid in enumerate(ids)}
     return {
-        "ids": ids, "all_ids": all_ids, "result": res, "inputs": inputs,
-        "file_labels": file_labels,
+        "ids": ids, "all_ids": all_ids, "result": res,
+        "inputs": {sid: inputs[sid] for sid in ids}, "file_labels": file_labels,
         "seconds": {"open": t1 - t0, "inputs": t2 - t1, "cosegment": t3 - t2},
     }
+
+
+def _jsonable(obj):
+    """Diagnostics dict -> JSON types (int keys to str, numpy scalars to Python)."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if np.isfinite(obj) else None
+    return obj
 
 
 def _palette(n: int) -> np.ndarray:
@@ -223,11 +251,17 @@ def render_labels(meshes, labels, titles, path, *, n_labels: int, ncols: int | N
 
 def write_cosegmentation(store, *, out, threshold: float = 0.9, smoothness: float = 1.0,
                          shapes: int | None = None, plot: bool = True,
-                         backend: str = "auto") -> dict[str, Any]:
+                         backend: str = "auto", method: str = "refined",
+                         **options) -> dict[str, Any]:
     """:func:`cosegment_run`, then ``out/<id>.seg``, ``out/coseg.json`` and (``plot``)
-    ``out/coseg.png``.  Returns the JSON written."""
+    ``out/coseg.png``.  Returns the JSON written.
+
+    JSON keys: ``groups`` / ``n_groups`` (the subspaces of (14)), ``parts`` / ``n_parts``
+    (label k's prototypes, or ``[k]`` = group k for ``method="subspaces"``),
+    ``presence`` (labels present on each segmented shape), ``label_counts`` (file faces
+    per label), ``energies``, ``clustering`` (silhouettes, merge effects), ``seconds``."""
     run = cosegment_run(store, threshold=threshold, smoothness=smoothness, shapes=shapes,
-                        backend=backend)
+                        backend=backend, method=method, **options)
     res, ids = run["result"], run["ids"]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -235,19 +269,24 @@ def write_cosegmentation(store, *, out, threshold: float = 0.9, smoothness: floa
     for sid in ids:
         lab = run["file_labels"][sid]
         (out / f"{sid}.seg").write_text("".join(f"{int(v)}\n" for v in lab))
-    G = len(res.groups)
+    G = res.n_parts
     counts = {}
     for sid in ids:
         v, c = np.unique(run["file_labels"][sid], return_counts=True)
         counts[sid] = {str(int(a)): int(b) for a, b in zip(v, c, strict=True)}
     doc: dict[str, Any] = {
         "store": str(_store(store).path), "threshold": float(threshold),
-        "smoothness": float(smoothness), "n_shapes": len(run["all_ids"]),
+        "smoothness": float(smoothness), "method": method,
+        "options": {k: v for k, v in options.items() if isinstance(v, (int, float, str))},
+        "n_shapes": len(run["all_ids"]),
         "segmented": ids,
         "groups": [[int(x) for x in g] for g in res.groups],
-        "n_groups": G,
+        "n_groups": len(res.groups),
+        "parts": [[int(x) for x in g] for g in res.parts],
+        "n_parts": G,
         "presence": {sid: [int(g) for g in np.flatnonzero(res.presence[s])]
-                     for s, sid in enumerate(run["all_ids"])},
+                     for s, sid in enumerate(ids)},
+        "clustering": _jsonable(res.info),
         "label_counts": counts,
         "energies": {sid: float(res.energies[s]) for s, sid in enumerate(ids)},
         "seg_files": [str(out / f"{sid}.seg") for sid in ids],
@@ -264,8 +303,8 @@ def write_cosegmentation(store, *, out, threshold: float = 0.9, smoothness: floa
             [f"{sid}  ({len(np.unique(lab[lab >= 0]))} parts)"
              for sid, lab in zip(shown, cleaned, strict=True)],
             out / "coseg.png", n_labels=G,
-            suptitle=f"co-segmentation: {G} groups over {len(run['all_ids'])} shapes "
-                     f"(threshold {threshold:g}, smoothness {smoothness:g})",
+            suptitle=f"co-segmentation: {G} parts over {len(run['all_ids'])} shapes "
+                     f"({method}, threshold {threshold:g}, smoothness {smoothness:g})",
         )
         doc["figure"] = str(out / "coseg.png")
         doc["seconds"]["render"] = time.perf_counter() - t1
