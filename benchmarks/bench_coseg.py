@@ -58,7 +58,7 @@ sys.path.insert(0, str(REPO))
 from fmapflow.apps.coseg import cosegment  # noqa: E402
 from fmapflow.apps.coseg_io import shape_coseg_inputs  # noqa: E402
 from fmapflow.evaluation.datasets import read_seg  # noqa: E402
-from fmapflow.evaluation.metrics import coseg_accuracy  # noqa: E402
+from fmapflow.evaluation.metrics import coseg_accuracy, coseg_label_matching  # noqa: E402
 from fmapflow.workflow.access import open_network  # noqa: E402
 from fmapflow.workflow.store import RunStore  # noqa: E402
 
@@ -165,16 +165,7 @@ def harmonize_by_height(truth: list[np.ndarray], inputs: list[dict], ids: list[s
 def accuracy_report(labels, truth, areas, ids) -> dict:
     per = [coseg_accuracy([labels[s]], [truth[s]], [areas[s]]) for s in range(len(ids))]
     # per shape under the *global* matching: score each shape with the collection's matching
-    from scipy.optimize import linear_sum_assignment
-
-    pl, tl = np.concatenate(labels), np.concatenate(truth)
-    w = np.concatenate([a / a.sum() for a in areas])
-    pv, pc = np.unique(pl, return_inverse=True)
-    tv, tc = np.unique(tl, return_inverse=True)
-    W = np.zeros((len(pv), len(tv)))
-    np.add.at(W, (pc, tc), w)
-    r, c = linear_sum_assignment(W, maximize=True)
-    match = {int(pv[i]): int(tv[j]) for i, j in zip(r, c, strict=True)}
+    match, *_ = coseg_label_matching(labels, truth, areas)
     glob = []
     for s in range(len(ids)):
         mapped = np.array([match.get(int(v), -10**9) for v in labels[s]])

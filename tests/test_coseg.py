@@ -256,15 +256,11 @@ def oracle_chairs():
 
 def _part_recall(labels, truth, areas):
     """Per true label: area fraction recalled under the global one-to-one matching."""
-    from scipy.optimize import linear_sum_assignment
+    from fmapflow.evaluation.metrics import coseg_label_matching
 
-    pl, tl = np.concatenate(labels), np.concatenate(truth)
-    w = np.concatenate([a / a.sum() for a in areas])
-    pv, pc = np.unique(pl, return_inverse=True)
-    tv, tc = np.unique(tl, return_inverse=True)
-    W = np.zeros((len(pv), len(tv)))
-    np.add.at(W, (pc, tc), w)
-    r, c = linear_sum_assignment(W, maximize=True)
+    match, W, pv, tv = coseg_label_matching(labels, truth, areas)
+    r = np.array([int(np.flatnonzero(pv == a)[0]) for a in match], dtype=int)
+    c = np.array([int(np.flatnonzero(tv == b)[0]) for b in match.values()], dtype=int)
     recall = np.zeros(len(tv))
     recall[c] = W[r, c] / W.sum(axis=0)[c]
     return dict(zip(tv.tolist(), recall, strict=True))

@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import FmapflowError, InputError
+from ..workflow.store import jsonable
 from .explore import _shape_path, _store
 
 __all__ = ["GALLERY_SHAPES", "shape_coseg_inputs", "cosegment_run", "write_cosegmentation",
@@ -171,21 +172,6 @@ def cosegment_run(store, *, threshold: float = 0.9, smoothness: float = 1.0,
     }
 
 
-def _jsonable(obj):
-    """Diagnostics dict -> JSON types (int keys to str, numpy scalars to Python)."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if np.isfinite(obj) else None
-    return obj
-
-
 def _palette(n: int) -> np.ndarray:
     from matplotlib import colormaps
 
@@ -286,7 +272,7 @@ def write_cosegmentation(store, *, out, threshold: float = 0.9, smoothness: floa
         "n_parts": G,
         "presence": {sid: [int(g) for g in np.flatnonzero(res.presence[s])]
                      for s, sid in enumerate(ids)},
-        "clustering": _jsonable(res.info),
+        "clustering": jsonable(res.info),
         "label_counts": counts,
         "energies": {sid: float(res.energies[s]) for s, sid in enumerate(ids)},
         "seg_files": [str(out / f"{sid}.seg") for sid in ids],

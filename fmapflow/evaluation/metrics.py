@@ -19,6 +19,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 __all__ = [
+    "coseg_label_matching",
     "KIM_THRESHOLDS",
     "kim_curve",
     "correspondence_errors",
@@ -287,13 +288,34 @@ def coseg_accuracy(
     return _matched_fraction(preds, trues, weights) / N
 
 
-def _matched_fraction(preds, trues, weights) -> float:
-    pv, pc = _label_codes(np.concatenate(preds))
-    tv, tc = _label_codes(np.concatenate(trues))
+def coseg_label_matching(
+    pred_labels_list: Sequence, true_labels_list: Sequence, face_areas_list: Sequence
+) -> tuple[dict[int, int], np.ndarray, np.ndarray, np.ndarray]:
+    """The collection-wide one-to-one label matching of :func:`coseg_accuracy`.
+
+    Returns
+    -------
+    match : dict
+        Predicted label -> matched true label (unmatched predicted labels are absent).
+    W : ndarray, shape (n_pred, n_true)
+        Area overlap (each shape's area normalized to 1) of predicted and true labels.
+    pred_values, true_values : ndarray
+        The labels of W's rows and columns.
+    """
+    weights = [np.asarray(a, dtype=float).ravel() / np.sum(a) for a in face_areas_list]
+    pv, pc = _label_codes(np.concatenate([np.asarray(p).ravel() for p in pred_labels_list]))
+    tv, tc = _label_codes(np.concatenate([np.asarray(t).ravel() for t in true_labels_list]))
     W = np.zeros((pv.size, tv.size))
     np.add.at(W, (pc, tc), np.concatenate(weights))
     r, c = linear_sum_assignment(W, maximize=True)
-    return float(W[r, c].sum())
+    return {int(pv[i]): int(tv[j]) for i, j in zip(r, c, strict=True)}, W, pv, tv
+
+
+def _matched_fraction(preds, trues, weights) -> float:
+    match, W, pv, tv = coseg_label_matching(preds, trues, weights)
+    row = {int(v): k for k, v in enumerate(pv)}
+    col = {int(v): k for k, v in enumerate(tv)}
+    return float(sum(W[row[a], col[b]] for a, b in match.items()))
 
 
 def _contingency(a, b, weights):

@@ -247,7 +247,7 @@ class RunStore:
                 compressors=_compressors(), overwrite=True, fill_value=0,
             )[...] = a
             digests[name] = digest(a)
-        node.create_group(MARKER, attributes={"digests": digests, **_jsonable(attrs)},
+        node.create_group(MARKER, attributes={"digests": digests, **jsonable(attrs)},
                           overwrite=True)
 
     def marker(self, path: str) -> dict[str, Any] | None:
@@ -307,16 +307,16 @@ def _chunks(a: np.ndarray) -> tuple[int, ...]:
     return (n,) + tuple(max(1, s) for s in a.shape[1:])
 
 
-def _jsonable(obj: Any) -> Any:
+def jsonable(obj: Any) -> Any:
     """Plain JSON types (numpy scalars and arrays converted)."""
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
+        return jsonable(obj.tolist())
     if isinstance(obj, np.generic):
-        return obj.item()
+        return jsonable(obj.item())
     if isinstance(obj, float) and not np.isfinite(obj):
         return None
     return obj
