@@ -88,7 +88,8 @@ def _config_from(args: argparse.Namespace):
 
     return Config(
         basis_size=args.basis_size, samples=args.samples, group_size=args.group_size,
-        interlatent_pairs=args.interlatent_pairs, levels=args.levels, matcher=args.matcher,
+        basis_points=args.basis_points or None, interlatent_pairs=args.interlatent_pairs,
+        levels=args.levels, matcher=args.matcher,
         latent_graph=args.latent_graph, latent_knn=args.latent_knn, pair_knn=args.pair_knn,
         correspondences=args.correspondences, seed=args.seed,
     )
@@ -332,6 +333,11 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
     r.add_argument("--group-size", type=int, default=30, help="shapes per group (default 30)")
     r.add_argument("--basis-size", type=int, default=30, help="K, basis functions (default 30)")
     r.add_argument("--samples", type=int, default=60, help="samples per shape (default 60)")
+    r.add_argument("--basis-points", type=int, default=2000,
+                   help="point budget of a kNN basis (polygon soups, assemblies): its graph "
+                   "is built on this many evenly spread surface samples and extended to the "
+                   "vertices, so the cost does not grow with the mesh; 0 = every vertex is "
+                   "a graph node (default 2000)")
     r.add_argument("--interlatent-pairs", type=int, default=60,
                    help="shape pairs per latent-space pair in (12) (default 60)")
     r.add_argument("--matcher", default="auto", choices=["auto", "rigid", "spectral"],

@@ -24,6 +24,14 @@ class Config:
         Farthest-point samples per shape, i.e. functional correspondences per pair (60).
     knn : int
         k of the kNN graph Laplacian used for non-manifold shapes (12).
+    basis_points : int or None
+        Point budget of a kNN basis: a shape whose vertices plus surface samples would
+        exceed it gets its graph on this many evenly spread surface samples, and its
+        vertices get the eigenfunctions by extension
+        (:func:`fmapflow.geometry.compute_basis`, ``max_points``); None = every vertex is
+        a graph node, so the cost grows with the mesh resolution.  Default 2000: on 240
+        generated chairs (about 4000 points each otherwise) the bases took 1.7x less time
+        and the maps were as accurate (0.810 against 0.799 within 0.10 across groups).
     group_size : int
         Target size of the level-1 groups of the multi-level algorithm (30).
     interlatent_pairs : int
@@ -61,6 +69,7 @@ class Config:
     basis_size: int = 30
     samples: int = 60
     knn: int = 12
+    basis_points: int | None = 2000
     group_size: int = 30
     interlatent_pairs: int = 60
     mu: float = 100.0

@@ -140,6 +140,54 @@ def test_sphere_spectrum_knn(sphere_knn):
     assert sphere_knn.n_points == 4000 and sphere_knn.n_vertices == 2562
 
 
+@pytest.fixture(scope="module")
+def sphere_budget(icosphere4):
+    return compute_basis(icosphere4, k=25, method="knn", max_points=2000)
+
+
+def test_point_budget_basis_invariants(icosphere4, sphere_budget):
+    # 2562 vertices + 1438 samples exceed the budget: the graph is on <= 2000 evenly spread
+    # samples only; the vertices carry extended values and no mass.
+    b = sphere_budget
+    nv = icosphere4.n_vertices
+    assert b.n_vertices == nv and 1800 <= b.n_points - nv <= 2000
+    np.testing.assert_array_equal(b.mass[:nv], 0.0)
+    np.testing.assert_allclose(_gram(b), np.eye(b.K), atol=1e-10)
+    np.testing.assert_allclose(b.mass.sum(), 1.0, rtol=1e-12)
+    np.testing.assert_allclose(b.evecs[:, 0], 1.0, atol=1e-6)  # extension keeps constants
+    q = b.face_quadrature
+    np.testing.assert_allclose(np.asarray(q.sum(axis=0)).ravel(), b.mass, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(q.sum(axis=1)).ravel(),
+                               icosphere4.face_areas * b.scale**2, rtol=0.2)
+    np.testing.assert_allclose(project(b, np.ones(nv)), np.eye(b.K)[0], atol=1e-10)
+    # Nodes are spread: no two closer than the thinning radius.
+    nodes = b.points[nv:]
+    r = np.sqrt(icosphere4.area / (3 * 2000))
+    assert len(cKDTree(nodes).query_pairs(0.99 * r)) == 0
+
+
+def test_point_budget_sphere_spectrum_and_extension(icosphere4, sphere_budget):
+    b = sphere_budget
+    ev = b.evals * b.scale**2
+    rel = np.abs(ev[1:] - SPHERE_EVALS[1:]) / SPHERE_EVALS[1:]
+    assert rel.max() < 0.12  # measured 6.7% (4000 vertex+sample nodes: 5.8%)
+    # l = 1 eigenfunctions are the coordinate functions; the extended vertex values of
+    # that eigenspace must reproduce x, y, z at the vertices.
+    V = icosphere4.vertices - icosphere4.vertices.mean(axis=0)
+    E = b.evecs[: b.n_vertices, 1:4]
+    coef, *_ = np.linalg.lstsq(E, V, rcond=None)
+    resid = np.linalg.norm(E @ coef - V) / np.linalg.norm(V)
+    assert resid < 0.05
+
+
+def test_point_budget_only_above_the_budget(icosphere3):
+    # 642 vertices + 1000 samples fit the budget: the ordinary basis, bit for bit.
+    a = compute_basis(icosphere3, k=10, method="knn", seed=2, n_samples=1000)
+    b = compute_basis(icosphere3, k=10, method="knn", seed=2, n_samples=1000, max_points=2000)
+    np.testing.assert_array_equal(a.evecs, b.evecs)
+    np.testing.assert_array_equal(a.mass, b.mass)
+
+
 def test_auto_method(icosphere3, box_soup, soup_basis):
     assert choose_method(icosphere3) == "cotan"
     assert compute_basis(icosphere3, k=5).kind == "cotan"

@@ -20,6 +20,8 @@ from fmapflow.maps.rigid import (
     pair_correspondences,
     rigid_correspondences,
     rigid_shape,
+    rigid_shape_from_arrays,
+    rigid_shapes_to_arrays,
     surface_moments,
 )
 from fmapflow.synth.chairs import LABEL, generate_shape, true_correspondence
@@ -269,6 +271,30 @@ def test_different_chairs_parts_and_sides(chairs):
         np.testing.assert_array_equal(
             corr[p], rigid_correspondences(rs[i], rs[j], al.alignment(p))
         )
+
+
+def test_rigid_data_round_trip_gives_the_same_alignments(chairs):
+    # The workflow stores the representatives' rigid data and rebuilds it in the
+    # inter-latent tasks: the rebuilt data must align exactly like the original.
+    gens, rs = chairs
+    arrays = rigid_shapes_to_arrays(rs[:4])
+    assert all(a.dtype.kind in "if" for a in arrays.values())
+    back = [rigid_shape_from_arrays(arrays, k, gens[k].vertices, shape_id=gens[k].id)
+            for k in range(4)]
+    for a, b in zip(rs[:4], back, strict=True):
+        for name in ("center", "axes", "variances", "points", "neighbors", "grid", "grid_lo",
+                     "grid_dims", "sample_ids", "sample_points"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        assert (a.area, a.radius, a.grid_step, a.n_vertices) == (
+            b.area, b.radius, b.grid_step, b.n_vertices)
+        assert b.neighbors.dtype == a.neighbors.dtype and b.grid.dtype == a.grid.dtype
+    pairs = np.array([(0, 1), (1, 2), (3, 0), (2, 3)])
+    np.testing.assert_array_equal(
+        pair_correspondences(rs[:4], pairs, align_pairs(rs[:4], pairs)),
+        pair_correspondences(back, pairs, align_pairs(back, pairs)),
+    )
+    with pytest.raises(ValueError, match="vertices"):
+        rigid_shape_from_arrays(arrays, 0, gens[0].vertices[:-1], shape_id="x")
 
 
 def test_candidates_are_distinct_and_sorted(chairs):

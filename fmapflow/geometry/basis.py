@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
+import trimesh
 from scipy.sparse.csgraph import connected_components, reverse_cuthill_mckee
 from scipy.sparse.linalg import ArpackError, ArpackNoConvergence, LinearOperator, eigsh, splu
 from scipy.spatial import cKDTree
@@ -59,6 +60,9 @@ DENSE_LIMIT = 400
 # e.g. 5 edges / 7 vertices on a 5k-vertex camel of the pyFM set) do not hurt the cotangent
 # operator, which just sums the cotangents of all incident faces.
 NONMANIFOLD_TOLERANCE = 0.01
+# Area-uniform samples per node from which the nodes of a point-budget kNN basis are
+# farthest-point sampled.
+OVERSAMPLE = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -319,7 +323,8 @@ def _cotan_basis(shape: Shape, k: int, seed: int) -> Basis:
 
 
 def _knn_basis(
-    shape: Shape, k: int, knn: int, n_samples: int | None, seed: int, mass_samples: int
+    shape: Shape, k: int, knn: int, n_samples: int | None, seed: int, mass_samples: int,
+    max_points: int | None = None,
 ) -> Basis:
     rng = np.random.default_rng(seed)
     V, F = shape.vertices, shape.faces
@@ -327,6 +332,8 @@ def _knn_basis(
     scale = 1.0 / np.sqrt(shape.area)
     if n_samples is None:
         n_samples = max(1000, 4000 - nv)
+    if max_points is not None and nv + n_samples > max_points:
+        return _budget_basis(shape, k, knn, max_points, rng, seed, mass_samples)
     pts, fids, bary = surface_sample(shape, n_samples, seed=rng)
     points = np.vstack([V, pts])
     point_faces = np.concatenate([np.full(nv, -1, dtype=np.int64), fids])
@@ -390,6 +397,84 @@ def _knn_basis(
     )
 
 
+def _budget_basis(
+    shape: Shape, k: int, knn: int, n_nodes: int, rng, seed: int, mass_samples: int
+) -> Basis:
+    """kNN basis on ``n_nodes`` area-uniform surface samples only; the mesh vertices get
+    the eigenfunctions by out-of-sample extension and no mass (see :func:`compute_basis`)."""
+    V, F = shape.vertices, shape.faces
+    nv, nf = shape.n_vertices, shape.n_faces
+    scale = 1.0 / np.sqrt(shape.area)
+    # Evenly spread nodes (an area-uniform oversample thinned to a minimum distance):
+    # i.i.d. samples clump, and a clumped graph has a worse spectrum (unit sphere, 2000
+    # nodes: 16% eigenvalue error against 6%).
+    over, ofids, obary = surface_sample(shape, OVERSAMPLE * n_nodes, seed=rng)
+    _, keep = trimesh.points.remove_close(over, np.sqrt(shape.area / (OVERSAMPLE * n_nodes)))
+    pick = np.flatnonzero(keep)[:n_nodes]
+    n_nodes = len(pick)
+    pts, fids, bary = over[pick], ofids[pick], obary[pick]
+    nodes = pts * scale
+    tree = cKDTree(nodes)
+
+    areas = shape.face_areas * scale**2
+    total = min(mass_samples * n_nodes, 2_000_000)
+    per_face = np.maximum(1, np.round(total * areas).astype(np.int64))
+    sample_face = np.repeat(np.arange(nf), per_face)
+    mc, _ = sample_in_faces(V * scale, F, sample_face, rng)
+    _, owner = tree.query(mc, k=1)
+    quad_n = sp.csr_matrix(((areas / per_face)[sample_face], (sample_face, owner)),
+                           shape=(nf, n_nodes))
+    mass_n = np.asarray(quad_n.sum(axis=0)).ravel()
+    empty = np.flatnonzero(mass_n <= 0)
+    if empty.size:  # a node whose cell caught no sample: small mass on its own face
+        floor = 0.01 / n_nodes
+        quad_n = quad_n + sp.csr_matrix((np.full(empty.size, floor), (fids[empty], empty)),
+                                        shape=(nf, n_nodes))
+        mass_n[empty] = floor
+    norm = float(mass_n.sum())
+    quad_n, mass_n = quad_n / norm, mass_n / norm
+
+    W, _ = knn_graph_laplacian(nodes, k=knn, mass=mass_n, connect=True)
+    evals, evecs_n = laplacian_eigenpairs(W, mass_n, k, seed=seed)
+
+    # Out-of-sample (Nystrom) extension to the vertices with the graph's self-tuning kernel:
+    # phi(v) = sum_j g_vj phi_j / sum_j g_vj, the first-order form of (d_v - lambda m_v)
+    # phi(v) = sum_j w_vj phi_j, exact for the constant and accurate for the smooth low
+    # eigenfunctions that are kept.
+    kk = min(knn, n_nodes)
+    dist_v, idx_v = tree.query(V * scale, k=kk)
+    dist_v, idx_v = dist_v.reshape(nv, kk), idx_v.reshape(nv, kk)
+    dist_n, _ = tree.query(nodes, k=min(knn + 1, n_nodes))
+    h_n = np.maximum(dist_n[:, -1], 1e-300)
+    h_v = np.maximum(dist_v[:, -1], 1e-300)
+    g = np.exp(-(dist_v**2) / (h_v[:, None] * h_n[idx_v]))
+    g /= g.sum(axis=1, keepdims=True)
+    ext = sp.csr_matrix((g.ravel(), (np.repeat(np.arange(nv), kk), idx_v.ravel())),
+                        shape=(nv, n_nodes))
+    evecs = np.vstack([ext @ evecs_n, evecs_n])
+
+    n_points = nv + n_nodes
+    quad = sp.hstack([sp.csr_matrix((nf, nv)), quad_n]).tocsr()
+    mass = np.concatenate([np.zeros(nv), mass_n])
+    rows = np.concatenate([np.arange(nv), np.repeat(np.arange(nv, n_points), 3)])
+    cols = np.concatenate([np.arange(nv), F[fids].ravel()])
+    vals = np.concatenate([np.ones(nv), bary.ravel()])
+    interp = sp.csr_matrix((vals, (rows, cols)), shape=(n_points, nv))
+    return Basis(
+        evecs=evecs,
+        evals=evals,
+        mass=mass,
+        points=np.vstack([V, pts]),
+        kind="knn",
+        n_vertices=nv,
+        face_quadrature=quad,
+        interpolation=interp,
+        point_faces=np.concatenate([np.full(nv, -1, dtype=np.int64), fids]),
+        scale=float(scale),
+        shape_id=shape.id,
+    )
+
+
 def compute_basis(
     shape: Shape,
     *,
@@ -399,6 +484,7 @@ def compute_basis(
     n_samples: int | None = None,
     seed: int = 0,
     mass_samples: int = 20,
+    max_points: int | None = None,
 ) -> Basis:
     """The first k Laplacian eigenfunctions of a shape, at unit area.
 
@@ -423,6 +509,17 @@ def compute_basis(
     mass_samples : int
         Monte-Carlo samples per point for the kNN masses and face quadrature (capped at 2M
         in all, at least one per face).
+    max_points : int, optional
+        Point budget of a kNN basis.  When the vertices plus ``n_samples`` exceed it, the
+        graph is built on at most ``max_points`` evenly spread surface samples only (an
+        area-uniform oversample thinned to a minimum distance with
+        :func:`trimesh.points.remove_close`), and the vertices get the eigenfunctions by
+        out-of-sample extension with the graph's kernel and zero mass: ``points`` are still
+        the vertices followed by the samples, so every vertex-indexed use is unchanged, but
+        the cost no longer grows with the mesh resolution.  On a 2562-vertex sphere, 2000
+        nodes give eigenvalues within 6.7% (5.8% with all 4000 vertices and samples); on
+        generated chairs the bases take 1.7x less time for equally accurate maps.  None
+        (default): every vertex is a node.
 
     Returns
     -------
@@ -441,7 +538,7 @@ def compute_basis(
         if method == "cotan":
             basis = _cotan_basis(shape, k, seed)
         else:
-            basis = _knn_basis(shape, k, knn, n_samples, seed, mass_samples)
+            basis = _knn_basis(shape, k, knn, n_samples, seed, mass_samples, max_points)
     except SolverError as exc:
         raise ShapeError(shape.path, f"basis of shape {shape.id}: {exc}") from exc
     if basis.K < k:

@@ -76,6 +76,8 @@ __all__ = [
     "PairAlignments",
     "START_LABELS",
     "rigid_shape",
+    "rigid_shapes_to_arrays",
+    "rigid_shape_from_arrays",
     "surface_moments",
     "axis_rotations",
     "align_pairs",
@@ -311,6 +313,65 @@ def rigid_shape(
         sample_ids=sample_ids,
         sample_points=vnorm[sample_ids],
         vertex_tree=cKDTree(vnorm),
+    )
+
+
+def rigid_shapes_to_arrays(data: Sequence[RigidShape]) -> dict[str, np.ndarray]:
+    """Plain numeric arrays holding several :class:`RigidShape` (for a store).
+
+    The k-d trees are not stored: :func:`rigid_shape_from_arrays` rebuilds them (about a
+    millisecond each), which is much cheaper than :func:`rigid_shape`'s surface sample and
+    distance transform.
+    """
+    data = list(data)
+    frame = np.array([np.concatenate([[d.area, d.radius, d.grid_step, d.n_vertices],
+                                      d.center, d.axes.ravel(), d.variances, d.grid_lo])
+                      for d in data], dtype=np.float64).reshape(len(data), 22)
+    cum = lambda sizes: np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)  # noqa: E731
+    return {
+        "frame": frame,
+        "grid_dims": np.array([d.grid_dims for d in data], dtype=np.int64).reshape(-1, 3),
+        "point_offsets": cum([len(d.points) for d in data]),
+        "points": np.concatenate([d.points for d in data]).reshape(-1, 3),
+        "neighbors": np.concatenate([d.neighbors.astype(np.int32) for d in data]),
+        "grid_offsets": cum([d.grid.size for d in data]),
+        "grid": np.concatenate([d.grid.astype(np.int32) for d in data]),
+        "sample_offsets": cum([d.sample_ids.size for d in data]),
+        "sample_ids": np.concatenate([d.sample_ids for d in data]).astype(np.int64),
+    }
+
+
+def rigid_shape_from_arrays(
+    arrays: dict[str, np.ndarray], k: int, vertices: np.ndarray, *, shape_id: str = ""
+) -> RigidShape:
+    """Shape ``k`` of :func:`rigid_shapes_to_arrays` output, with its mesh ``vertices``.
+
+    Raises
+    ------
+    ValueError
+        If the arrays do not describe a shape with ``len(vertices)`` vertices.
+    """
+    f = np.asarray(arrays["frame"][k], dtype=np.float64)
+    area, radius, step, nv = float(f[0]), float(f[1]), float(f[2]), int(f[3])
+    center, axes, variances, lo = f[4:7], f[7:16].reshape(3, 3), f[16:19], f[19:22]
+    V = np.asarray(vertices, dtype=np.float64)
+    if nv != len(V):
+        raise ValueError(f"stored rigid data of {shape_id!r} is for {nv} vertices, the mesh "
+                         f"has {len(V)}")
+    p0, p1 = arrays["point_offsets"][k : k + 2]
+    g0, g1 = arrays["grid_offsets"][k : k + 2]
+    s0, s1 = arrays["sample_offsets"][k : k + 2]
+    points = np.asarray(arrays["points"][p0:p1], dtype=np.float64)
+    index_type = np.int16 if len(points) <= np.iinfo(np.int16).max else np.int32
+    sample_ids = np.asarray(arrays["sample_ids"][s0:s1], dtype=np.int64)
+    vnorm = (V - center) / radius
+    return RigidShape(
+        id=shape_id, n_vertices=nv, area=area, center=center, radius=radius, axes=axes,
+        variances=variances, points=points, tree=cKDTree(points),
+        neighbors=np.asarray(arrays["neighbors"][p0:p1]).astype(index_type),
+        grid=np.asarray(arrays["grid"][g0:g1]).astype(index_type), grid_lo=lo,
+        grid_step=step, grid_dims=np.asarray(arrays["grid_dims"][k], dtype=np.int64),
+        sample_ids=sample_ids, sample_points=vnorm[sample_ids], vertex_tree=cKDTree(vnorm),
     )
 
 

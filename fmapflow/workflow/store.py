@@ -14,6 +14,11 @@ Layout (Zarr v3 directory store; ``N`` shapes, ``K`` basis size, ``m`` samples):
           evecs                 (sum n_vertices, K) float32 basis at the vertices
           offsets               (n + 1,) int64 row offsets of each member in evecs
           Y, Y_pinv             (n, L_g, K), (n, K, L_g) latent maps Y_{i,g}, Y_{i,g}^+
+          vertex_ids            (sum n_vertices,) int64 file vertex id of every evecs row
+          reps, rep_vertices, rep_faces, rep_offsets
+                                representatives (positions) sampled by (12), their meshes
+          rep_rigid_*           their rigid matching data (rigid matcher only; see
+                                fmapflow.maps.rigid.rigid_shapes_to_arrays)
           _done/                completion marker (attrs: digests, stats)
       levels/<l>/<G>/           an upper-level group (latent spaces of level l-1)
           init/<k>/             maps (12) of edges {k, l}, l > k, both ways [task init-l-G-k]

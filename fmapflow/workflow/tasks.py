@@ -26,6 +26,8 @@ from ..geometry import compute_basis, load_shape, sample_vertices
 from ..geometry.descriptors import d2_descriptor
 from ..log import get_logger
 from ..maps.functional import point_correspondences
+from ..maps.initial import MatchData, match_samples
+from ..maps.rigid import rigid_shape_from_arrays, rigid_shapes_to_arrays
 from ..network.data import PairCorrespondences
 from ..network.latent import extract_latent
 from ..network.recovery import recover_maps
@@ -208,14 +210,13 @@ def _user_pairs(cfg: Config, shapes) -> dict[tuple[int, int], tuple[np.ndarray, 
     return out
 
 
-def _match(shapes, samples, pairs, matcher: str, bases_big, seed: int) -> np.ndarray:
-    from ..maps.initial import match_samples, prepare_matching
+def _prepare(shapes, samples, matcher: str, bases_big, seed: int) -> list:
+    from ..maps.initial import prepare_matching
 
-    data = [
+    return [
         prepare_matching(s, smp, matcher=matcher, basis=b, seed=seed)
         for s, smp, b in zip(shapes, samples, bases_big, strict=True)
     ]
-    return match_samples(data, pairs)
 
 
 def solve_shape_group(
@@ -240,12 +241,14 @@ def solve_shape_group(
         try:
             s = load_shape(paths[idx], shape_id=ids[idx])
             if cfg.matcher == "spectral":
-                big = compute_basis(s, k=max(SPECTRAL_BASIS, cfg.basis_size), seed=cfg.seed)
+                big = compute_basis(s, k=max(SPECTRAL_BASIS, cfg.basis_size), seed=cfg.seed,
+                                    knn=cfg.knn, max_points=cfg.basis_points)
                 b = replace(big, evecs=big.evecs[:, : cfg.basis_size],
                             evals=big.evals[: cfg.basis_size])
             else:
                 big = None
-                b = compute_basis(s, k=cfg.basis_size, seed=cfg.seed)
+                b = compute_basis(s, k=cfg.basis_size, seed=cfg.seed, knn=cfg.knn,
+                                  max_points=cfg.basis_points)
             smp = sample_vertices(s, cfg.samples, seed=cfg.seed)
         except (ShapeError, FmapflowError, np.linalg.LinAlgError, ValueError) as exc:
             reason = getattr(exc, "reason", None) or f"{type(exc).__name__}: {exc}"
@@ -262,6 +265,7 @@ def solve_shape_group(
     if n == 0:
         raise FmapflowError(f"group {group}: every shape failed: {failed}")
     K = cfg.basis_size
+    match_data = None
     if n == 1:
         Y = np.eye(K)[None]
         Yp = np.eye(K)[None]
@@ -280,8 +284,11 @@ def solve_shape_group(
             auto = [tuple(p) for p in pairs]
         t1 = time.perf_counter()
         todo = np.array([p for p in map(tuple, pairs) if p not in user], dtype=np.int64)
-        matched = (_match(shapes, samples, todo.reshape(-1, 2), cfg.matcher, bases_big, cfg.seed)
-                   if len(todo) else [])
+        if len(todo):
+            match_data = _prepare(shapes, samples, cfg.matcher, bases_big, cfg.seed)
+            matched = match_samples(match_data, todo.reshape(-1, 2))
+        else:
+            matched = []
         found = {tuple(p): np.asarray(m) for p, m in zip(todo, matched, strict=True)}
         t_match = time.perf_counter() - t1
         Cs, Ds = [], []
@@ -318,6 +325,15 @@ def solve_shape_group(
     # levels above sample their shape pairs from; their cleaned meshes are kept so those
     # tasks need not re-read and re-clean input files.
     reps = _choose(n, _reps_count(cfg), [cfg.seed, 1, group])
+    rep_rigid = {}
+    if cfg.matcher == "rigid":
+        # their rigid matching data too: the inter-latent tasks would otherwise redo it
+        # for every edge the group is on (a fifth of an inter-latent task)
+        rep_data = ([match_data[p] for p in reps] if match_data is not None else
+                    _prepare([shapes[p] for p in reps], [samples[p] for p in reps],
+                             cfg.matcher, [None] * len(reps), cfg.seed))
+        rep_rigid = {f"rep_rigid_{k}": v for k, v in
+                     rigid_shapes_to_arrays([d.rigid for d in rep_data]).items()}
     rep_v = [np.asarray(shapes[p].vertices) for p in reps]
     rep_f = [np.asarray(shapes[p].faces) for p in reps]
     offsets = np.concatenate([[0], np.cumsum([b.n_vertices for b in bases])]).astype(np.int64)
@@ -348,6 +364,7 @@ def solve_shape_group(
             "rep_offsets": np.array([[0, 0]] + np.cumsum(
                 [[len(v), len(f)] for v, f in zip(rep_v, rep_f, strict=True)], axis=0
             ).tolist(), dtype=np.int64),
+            **rep_rigid,
         },
         {"summary": summary},
     )
@@ -389,10 +406,33 @@ class _Level1Cache:
         self.store = store
         self.nodes: dict[int, dict[str, np.ndarray]] = {}
 
+    RIGID = tuple(f"rep_rigid_{k}" for k in (
+        "frame", "grid_dims", "point_offsets", "points", "neighbors", "grid_offsets", "grid",
+        "sample_offsets", "sample_ids"))
+
     def node(self, group: int) -> dict[str, np.ndarray]:
         if group not in self.nodes:
-            self.nodes[group] = self.store.read(level_path(1, group), *self.NAMES)
+            path = level_path(1, group)
+            d = self.store.read(path, *self.NAMES)
+            if self.store.has(f"{path}/{self.RIGID[0]}"):  # absent in older stores
+                d.update(self.store.read(path, *self.RIGID))
+            self.nodes[group] = d
         return self.nodes[group]
+
+    def rigid_data(self, group: int, shape: int, mesh, samples) -> MatchData | None:
+        """Stored rigid matching data of a representative, or None if not stored."""
+        d = self.node(group)
+        if self.RIGID[0] not in d:
+            return None
+        pos = int(np.flatnonzero(d["members"] == shape)[0])
+        k = int(np.flatnonzero(d["reps"] == pos)[0])
+        arrays = {name[len("rep_rigid_"):]: d[name] for name in self.RIGID}
+        rigid = rigid_shape_from_arrays(arrays, k, mesh.vertices, shape_id=mesh.id)
+        if not np.array_equal(rigid.sample_ids, samples):
+            return None
+        return MatchData(shape_id=mesh.id, matcher="rigid", samples=rigid.sample_ids,
+                         rigid=rigid, spectral=None, n_vertices=mesh.n_vertices,
+                         area=float(mesh.area))
 
     def representative(self, group: int, shape: int):
         """(mesh, stored basis, samples) of a representative shape of a level-1 group."""
@@ -497,7 +537,7 @@ def interlatent_task(
     each of its ``neighbors`` (positions in the group's member list, see :func:`init_tasks`),
     in both directions, from ``config.interlatent_pairs`` random shape pairs per edge
     matched once.  Writes ``levels/<level>/<group>/init/<member>``."""
-    from ..maps.initial import match_samples, prepare_matching
+    from ..maps.initial import prepare_matching
     from ..network.interlatent import interlatent_map
 
     store = RunStore(store_path, mode="r+")
@@ -518,10 +558,15 @@ def interlatent_task(
         """(basis, samples, matching data) of representative shape s."""
         if s not in cache:
             shape, b, smp = groups.representative(g_of[s], s)
-            big = None
-            if cfg.matcher == "spectral":
-                big = compute_basis(shape, k=max(SPECTRAL_BASIS, cfg.basis_size), seed=cfg.seed)
-            md = prepare_matching(shape, smp, matcher=cfg.matcher, basis=big, seed=cfg.seed)
+            md = groups.rigid_data(g_of[s], s, shape, smp) if cfg.matcher == "rigid" else None
+            if md is None:
+                big = None
+                if cfg.matcher == "spectral":
+                    big = compute_basis(shape, k=max(SPECTRAL_BASIS, cfg.basis_size),
+                                        seed=cfg.seed, knn=cfg.knn,
+                                        max_points=cfg.basis_points)
+                md = prepare_matching(shape, smp, matcher=cfg.matcher, basis=big,
+                                      seed=cfg.seed)
             cache[s] = (b, smp, md)
         return cache[s]
 
