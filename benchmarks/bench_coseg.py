@@ -62,7 +62,7 @@ from fmapflow.evaluation.metrics import coseg_accuracy, coseg_label_matching  # 
 from fmapflow.workflow.access import open_network  # noqa: E402
 from fmapflow.workflow.store import RunStore  # noqa: E402
 
-METHODS = ["refined", "subspaces"]  # set from --methods
+METHODS = ["refined", "refined-exclusive", "subspaces"]  # set from --methods
 
 
 # ---------------------------------------------------------------------------------------------
@@ -105,8 +105,11 @@ def load_inputs(store: Path) -> tuple:
 
 
 def segment(net, inputs, method: str, **options):
-    """Co-segment with ``method``; (result, seconds)."""
+    """Co-segment with ``method``; (result, seconds).  ``"refined-exclusive"`` is the
+    refined method with ``merge_exclusive=True``."""
     t0 = time.perf_counter()
+    if method == "refined-exclusive":
+        method, options = "refined", {**options, "merge_exclusive": True}
     res = cosegment(
         net, [d["coeffs"] for d in inputs], [d["edges"] for d in inputs],
         [d["weights"] for d in inputs], method=method, evals=[d["evals"] for d in inputs],
@@ -320,9 +323,12 @@ def main(argv=None) -> int:
                    default=["human", "fourleg", "armadillo", "airplane"])
     p.add_argument("--no-build", action="store_true",
                    help="fail instead of running `fmapflow run` for a missing store")
-    p.add_argument("--methods", nargs="+", default=["refined", "subspaces"],
-                   choices=["refined", "subspaces"],
-                   help="co-segmentation methods to run (default both)")
+    p.add_argument("--methods", nargs="+", default=["refined", "refined-exclusive",
+                                                    "subspaces"],
+                   choices=["refined", "refined-exclusive", "subspaces"],
+                   help="co-segmentation methods to run (default all three; "
+                   "refined-exclusive also merges parts that are variants of one part on "
+                   "different shapes, fmapflow coseg --merge-exclusive)")
     p.add_argument("--merge-effect", type=float, default=0.3)
     p.add_argument("--max-parts", type=int, default=8)
     p.add_argument("--heat", type=float, default=8.0)
@@ -336,7 +342,9 @@ def main(argv=None) -> int:
            "command": " ".join(sys.argv), "options": options,
            "methods": {"refined": "(14) groups, then spatial splitting of the consistent "
                        "latent span, instance merging, MRF (15)-(17) (fmapflow coseg "
-                       "default)", "subspaces": "the paper's 5.1 as written"},
+                       "default)", "refined-exclusive": "refined, then parts that are "
+                       "variants of one part on different shapes merged (--merge-exclusive)",
+                       "subspaces": "the paper's 5.1 as written"},
            "machine": {"python": platform.python_version(), "node": platform.node()}}
     t0 = time.perf_counter()
     if "coseg_chairs" not in args.skip:

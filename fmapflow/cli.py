@@ -228,7 +228,7 @@ def _cmd_coseg(args: argparse.Namespace) -> int:
                                smoothness=args.smoothness, shapes=args.shapes,
                                plot=not args.no_plot, method=args.method,
                                max_parts=args.max_parts, merge_effect=args.merge_effect,
-                               heat=args.heat)
+                               merge_exclusive=args.merge_exclusive, heat=args.heat)
     log.info("%d subspaces of (14); %d parts over %d shapes: %s", res["n_groups"],
              res["n_parts"], res["n_shapes"], " ".join(str(g) for g in res["parts"]))
     log.info("wrote %d .seg files, coseg.json%s to %s", len(res["segmented"]),
@@ -495,6 +495,11 @@ without any of them the whole shape is used.
     c.add_argument("--merge-effect", type=float, default=0.3,
                    help="clusters whose face signatures differ by less than this effect "
                    "size (Cohen's d) and cover equal areas are one part (default 0.3)")
+    c.add_argument("--merge-exclusive", action="store_true",
+                   help="also merge parts that are variants of one part on different shapes "
+                   "(almost never on the same shape, touching the same parts: legs on some "
+                   "chairs, a swivel base on others), as benchmarks such as COSEG label "
+                   "them (refined only)")
     c.add_argument("--heat", type=float, default=8.0,
                    help="heat-kernel smoothing of the face indicators (default 8)")
     c.add_argument("--no-plot", action="store_true", help="no coseg.png")

@@ -21,6 +21,7 @@ from fmapflow.apps.coseg import (
     group_presence,
     have_pymaxflow,
     latent_face_embedding,
+    merge_exclusive_parts,
     merge_instances,
     merge_latent_functions,
     merging_score,
@@ -459,3 +460,45 @@ def test_face_adjacency_lengths_and_convex_factor():
     e2, w2 = face_adjacency(V, F, convex_factor=0.2)
     np.testing.assert_array_equal(e2, e)
     np.testing.assert_allclose(w2[~diag], -np.log(0.2 * 0.5))
+
+
+# --- variants of one part on different shapes (merge_exclusive) ----------------------------
+
+
+def _chain_shape(parts: list[int], sizes: list[int]):
+    """Faces in a path, blocks of faces labelled ``parts`` in order (each touches the
+    next): labels (F,), adjacency (F-1, 2)."""
+    lab = np.concatenate([np.full(n, p) for p, n in zip(parts, sizes, strict=True)])
+    e = np.stack([np.arange(len(lab) - 1), np.arange(1, len(lab))], axis=1)
+    return lab.astype(np.int64), e
+
+
+def test_merge_exclusive_parts_joins_variants_only():
+    # back(1) - seat(0) - support, where the support is legs (2) on shapes 0-3 and a
+    # swivel base (3) on shapes 4-7: two variants of one part.  A headrest (4) on the
+    # back of shapes 0-5 and a foot ring (5) below the base of shapes 6-7 never meet on a
+    # shape either, but they touch different parts: not merged.
+    shapes = []
+    for s in range(8):
+        support = 2 if s < 4 else 3
+        order = ([4] if s < 6 else []) + [1, 0, support] + ([5] if s >= 6 else [])
+        shapes.append(_chain_shape(order, [10] * len(order)))
+    labels = [lab for lab, _ in shapes]
+    adj = [e for _, e in shapes]
+    groups = merge_exclusive_parts(labels, adj)
+    assert groups == [[0], [1], [2, 3], [4], [5]]
+    # a part split in two that both appear on every shape is never merged by this rule
+    split = [np.where(lab == 1, np.where(np.arange(lab.size) % 2 == 0, 1, 6), lab)
+             for lab in labels]
+    assert [1, 6] not in merge_exclusive_parts(split, adj)
+    # overlap above the bound: legs and base together on half of the base's shapes
+    both = [_chain_shape([1, 0, 2, 3] if s in (4, 5) else [1, 0, 2 if s < 4 else 3],
+                         [10] * (4 if s in (4, 5) else 3)) for s in range(8)]
+    assert [2, 3] not in merge_exclusive_parts([b[0] for b in both], [b[1] for b in both])
+    # areas: a sliver below min_fraction does not count as presence
+    tiny = [lab.copy() for lab in labels]
+    areas = [np.ones(lab.size) for lab in labels]
+    for s in (4, 5, 6, 7):
+        tiny[s][-1] = 2 if tiny[s][-1] == 3 else tiny[s][-1]
+        areas[s][-1] = 1e-3
+    assert [2, 3] in merge_exclusive_parts(tiny, adj, areas)

@@ -102,6 +102,7 @@ __all__ = [
     "prototype_unaries",
     "spectral_signature",
     "merge_instances",
+    "merge_exclusive_parts",
     "face_adjacency",
     "potts_energy",
     "alpha_expansion",
@@ -882,6 +883,101 @@ def merge_instances(
     return sorted(parts, key=lambda g: g[0]), effect, ratio
 
 
+
+def merge_exclusive_parts(
+    labels: Sequence[np.ndarray],
+    adjacency: Sequence[np.ndarray],
+    face_areas: Sequence[np.ndarray] | None = None,
+    *,
+    min_fraction: float = 0.02,
+    max_overlap: float = 0.2,
+    min_similarity: float = 0.5,
+) -> list[list[int]]:
+    """Parts that play one role on different shapes: groups of labels to merge.
+
+    Two parts a and b are variants of one part (four legs on some chairs, a swivel base on
+    others) when they are almost never on the same shape -- at most ``max_overlap`` of the
+    shapes of the rarer one carry both (a part counts on a shape from ``min_fraction`` of
+    its area) -- and they touch the same other parts: the cosine similarity of their
+    neighbour profiles (for every other part, the fraction of the part's shapes on which
+    they share a boundary) is at least ``min_similarity``.  Pairs are merged greedily,
+    the most exclusive and most similar first, profiles recomputed after every merge.
+
+    This is a convention of the labelling, not of the geometry: benchmarks that label
+    legs and bases alike (COSEG) want it, ones that tell them apart do not, hence an
+    option of :func:`cosegment` (``merge_exclusive``), off by default.
+
+    Parameters
+    ----------
+    labels : sequence of N int arrays (F_s,)
+        Face labels in ``range(P)`` (-1: unlabelled).
+    adjacency : sequence of N int arrays (E_s, 2)
+        Adjacent face pairs.
+    face_areas : sequence of N arrays (F_s,), optional
+        Default: every face counts 1.
+
+    Returns
+    -------
+    list of lists of int
+        A partition of ``range(P)`` (sorted groups, in order of their smallest label).
+    """
+    labs = [np.asarray(z, dtype=np.int64) for z in labels]
+    P = int(max((z.max() for z in labs if z.size), default=-1)) + 1
+    if P < 2:
+        return [[p] for p in range(P)]
+    N = len(labs)
+    pres = np.zeros((N, P), dtype=bool)
+    touch = np.zeros((N, P, P), dtype=bool)
+    for s, z in enumerate(labs):
+        a = (np.ones(z.size) if face_areas is None
+             else np.asarray(face_areas[s], dtype=float))
+        ok = z >= 0
+        frac = np.bincount(z[ok], weights=a[ok], minlength=P) / max(a[ok].sum(), 1e-300)
+        pres[s] = frac >= min_fraction
+        e = np.asarray(adjacency[s], dtype=np.int64).reshape(-1, 2)
+        if e.size:
+            i, j = z[e[:, 0]], z[e[:, 1]]
+            cut = (i != j) & (i >= 0) & (j >= 0)
+            touch[s, i[cut], j[cut]] = True
+            touch[s, j[cut], i[cut]] = True
+    groups = [[p] for p in range(P)]
+    while len(groups) > 1:
+        G = len(groups)
+        gp = np.stack([pres[:, g].any(axis=1) for g in groups], axis=1)  # (N, G)
+        gt = np.zeros((N, G, G), dtype=bool)
+        for x, gx in enumerate(groups):
+            for y, gy in enumerate(groups):
+                if x != y:
+                    gt[:, x, y] = touch[:, gx][:, :, gy].any(axis=(1, 2))
+        n = gp.sum(axis=0)
+        prof = gt.sum(axis=0) / np.maximum(n, 1)[:, None]  # (G, G)
+        best, pick = None, None
+        for x in range(G):
+            for y in range(x + 1, G):
+                if min(n[x], n[y]) == 0:
+                    continue
+                both = int(np.sum(gp[:, x] & gp[:, y]))
+                overlap = both / min(n[x], n[y])
+                if overlap > max_overlap:
+                    continue
+                keep = np.ones(G, dtype=bool)
+                keep[[x, y]] = False
+                u, v = prof[x, keep], prof[y, keep]
+                nu, nv = np.linalg.norm(u), np.linalg.norm(v)
+                sim = float(u @ v / (nu * nv)) if nu > 0 and nv > 0 else 0.0
+                if sim < min_similarity:
+                    continue
+                key = (overlap, -sim)
+                if best is None or key < best:
+                    best, pick = key, (x, y)
+        if pick is None:
+            break
+        x, y = pick
+        groups[x] = sorted(groups[x] + groups[y])
+        del groups[y]
+    return sorted(groups, key=min)
+
+
 @dataclass(frozen=True, eq=False)
 class CosegResult:
     """Output of :func:`cosegment`.
@@ -962,6 +1058,7 @@ def cosegment(
     n_parts: int | None = None,
     merge_effect: float = 0.3,
     merge_area_ratio: float = 0.25,
+    merge_exclusive: bool = False,
     samples_per_shape: int = 300,
     mrf_shapes: Sequence[int] | None = None,
     seed: int = 0,
@@ -1019,6 +1116,11 @@ def cosegment(
         the number of clusters).
     merge_effect, merge_area_ratio : float
         ``max_effect`` and ``max_area_ratio`` of :func:`merge_instances` (0: no merging).
+    merge_exclusive : bool
+        ``"refined"``: after the MRF, merge parts that are variants of one part on
+        different shapes (:func:`merge_exclusive_parts`: almost never on one shape, same
+        neighbouring parts) and solve the MRF again with the merged labels.  Off by
+        default: whether legs and a swivel base are one part is the labelling's choice.
     mrf_shapes : sequence of int, optional
         Shapes whose MRF is solved (default all); the parts still come from all shapes.
     seed : int
@@ -1097,19 +1199,29 @@ def cosegment(
         parts = [[j] for j in range(len(C))]
     info.update({"method": method, "n_prototypes": int(len(C)), "latent_rows": len(rows),
                  "heat": float(heat)})
-    P = len(parts)
-    presence = np.zeros((N, P), dtype=bool)
-    for s in range(N):
-        if s not in todo or fcs[s].shape[0] == 0:
-            labels.append(np.full(fcs[s].shape[0], -1, dtype=np.int64))
-            continue
-        U0 = prototype_unaries(E[s], C)
-        U = np.stack([U0[:, g].min(axis=1) for g in parts], axis=1)
-        U, w = _mrf_weights(U, weights[s], area(s), length(s))
-        e = np.asarray(adjacency[s], dtype=np.int64).reshape(-1, 2)
-        z = alpha_expansion(U, e, smoothness * w, backend=backend, max_sweeps=max_sweeps)
-        energies[s] = potts_energy(U, e, smoothness * w, z)
-        labels.append(z.astype(np.int64))
-        presence[s, np.unique(z)] = True
+
+    def solve_mrfs(parts):
+        labels, presence = [], np.zeros((N, len(parts)), dtype=bool)
+        for s in range(N):
+            if s not in todo or fcs[s].shape[0] == 0:
+                labels.append(np.full(fcs[s].shape[0], -1, dtype=np.int64))
+                continue
+            U0 = prototype_unaries(E[s], C)
+            U = np.stack([U0[:, g].min(axis=1) for g in parts], axis=1)
+            U, w = _mrf_weights(U, weights[s], area(s), length(s))
+            e = np.asarray(adjacency[s], dtype=np.int64).reshape(-1, 2)
+            z = alpha_expansion(U, e, smoothness * w, backend=backend, max_sweeps=max_sweeps)
+            energies[s] = potts_energy(U, e, smoothness * w, z)
+            labels.append(z.astype(np.int64))
+            presence[s, np.unique(z)] = True
+        return labels, presence
+
+    labels, presence = solve_mrfs(parts)
+    if merge_exclusive and len(parts) > 1:
+        roles = merge_exclusive_parts(labels, adjacency, face_areas)
+        info["exclusive_merges"] = [g for g in roles if len(g) > 1]
+        if len(roles) < len(parts):
+            parts = [sorted(x for p in g for x in parts[p]) for g in roles]
+            labels, presence = solve_mrfs(parts)
     return CosegResult(labels=labels, groups=groups, presence=presence, energies=energies,
                        parts=parts, prototypes=C, info=info)
