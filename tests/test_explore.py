@@ -245,5 +245,5 @@ def test_uniform_curvature_gives_the_area_measure(run, monkeypatch, tmp_path):
 
     net = open_network(copy)
     assert len(net.shape_ids) == H.shape[0] == len(ids)
-    # measured: at most 0.004 from the identity on these shapes
-    assert np.abs(H - np.eye(K)[None]).max() < 0.02
+    # relative to the vertex quadrature of the area measure: the identity to round-off
+    assert np.abs(H - np.eye(K)[None]).max() < 1e-8

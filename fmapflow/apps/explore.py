@@ -306,7 +306,11 @@ def shape_measures(store, *, measure: str = "area", net=None) -> np.ndarray | No
         (returns None, the fast path).  ``"curvature"``: the paper's option (Figure 11),
         ``int f g w dA`` with ``w = max(|H|, CURVATURE_FLOOR * mean |H|)`` normalized to
         area-mean 1 (``|H|`` from :func:`fmapflow.geometry.mean_curvature`), evaluated at
-        the vertices with their lumped areas: ``H_i = Phi_i^T diag(a w) Phi_i``.
+        the vertices with their lumped areas, relative to the same quadrature of the area
+        measure: ``H_i = G^-1/2 Phi_i^T diag(a w) Phi_i G^-1/2`` with ``G = Phi_i^T diag(a)
+        Phi_i``.  ``G = I`` for a cotangent basis; for a kNN basis whose vertex values are
+        extended from its graph nodes (``basis_points``) G differs from I by up to ~10% at
+        the top of the spectrum, and the whitening keeps ``w = 1`` exactly the area measure.
     net : MapNetwork, optional
         The store's network (opened if not given).
 
@@ -348,7 +352,10 @@ def shape_measures(store, *, measure: str = "area", net=None) -> np.ndarray | No
         w = np.maximum(h, CURVATURE_FLOOR * mean) if mean > 0 else np.ones_like(h)
         w /= float((a * w).sum() / a.sum())
         k = Phi.shape[1]
-        H[n, :k, :k] = Phi.T @ ((a * w)[:, None] * Phi)
+        G = Phi.T @ (a[:, None] * Phi)
+        lam, Q = np.linalg.eigh(0.5 * (G + G.T))
+        root = (Q / np.sqrt(np.maximum(lam, 1e-12 * max(float(lam.max()), 1e-300)))) @ Q.T
+        H[n, :k, :k] = root @ (Phi.T @ ((a * w)[:, None] * Phi)) @ root
         if (n + 1) % 500 == 0:
             log.info("curvature measures: %d/%d shapes (%.0f s)", n + 1, N,
                      time.perf_counter() - t0)
