@@ -9,6 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from fmapflow.geometry import shape_from_arrays
 from fmapflow.maps.rigid import (
+    RIGID_ARRAY_NAMES,
     START_LABELS,
     Alignment,
     _fit_similarity,
@@ -279,6 +280,7 @@ def test_rigid_data_round_trip_gives_the_same_alignments(chairs):
     gens, rs = chairs
     arrays = rigid_shapes_to_arrays(rs[:4])
     assert all(a.dtype.kind in "if" for a in arrays.values())
+    assert sorted(arrays) == sorted(RIGID_ARRAY_NAMES)
     back = [rigid_shape_from_arrays(arrays, k, gens[k].vertices, shape_id=gens[k].id)
             for k in range(4)]
     for a, b in zip(rs[:4], back, strict=True):

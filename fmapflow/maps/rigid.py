@@ -77,6 +77,7 @@ __all__ = [
     "START_LABELS",
     "rigid_shape",
     "rigid_shapes_to_arrays",
+    "RIGID_ARRAY_NAMES",
     "rigid_shape_from_arrays",
     "surface_moments",
     "axis_rotations",
@@ -314,6 +315,11 @@ def rigid_shape(
         sample_points=vnorm[sample_ids],
         vertex_tree=cKDTree(vnorm),
     )
+
+
+# Names of the arrays of :func:`rigid_shapes_to_arrays` (readers select them by these).
+RIGID_ARRAY_NAMES = ("frame", "grid_dims", "point_offsets", "points", "neighbors",
+                     "grid_offsets", "grid", "sample_offsets", "sample_ids")
 
 
 def rigid_shapes_to_arrays(data: Sequence[RigidShape]) -> dict[str, np.ndarray]:

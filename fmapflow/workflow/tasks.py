@@ -27,7 +27,7 @@ from ..geometry.descriptors import d2_descriptor
 from ..log import get_logger
 from ..maps.functional import point_correspondences
 from ..maps.initial import MatchData, match_samples
-from ..maps.rigid import rigid_shape_from_arrays, rigid_shapes_to_arrays
+from ..maps.rigid import RIGID_ARRAY_NAMES, rigid_shape_from_arrays, rigid_shapes_to_arrays
 from ..network.data import PairCorrespondences
 from ..network.latent import extract_latent
 from ..network.recovery import recover_maps
@@ -406,9 +406,7 @@ class _Level1Cache:
         self.store = store
         self.nodes: dict[int, dict[str, np.ndarray]] = {}
 
-    RIGID = tuple(f"rep_rigid_{k}" for k in (
-        "frame", "grid_dims", "point_offsets", "points", "neighbors", "grid_offsets", "grid",
-        "sample_offsets", "sample_ids"))
+    RIGID = tuple(f"rep_rigid_{k}" for k in RIGID_ARRAY_NAMES)
 
     def node(self, group: int) -> dict[str, np.ndarray]:
         if group not in self.nodes:
