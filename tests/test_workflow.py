@@ -362,3 +362,29 @@ def test_user_correspondences_replace_automatic_ones(client, chairs, tmp_path):
     with pytest.raises(FmapflowError, match=r"bad\.csv: pair .* vertex 99999999"):
         run_collection(src, tmp_path / "b.zarr", client=client,
                        config=replace(CFG, levels=1, correspondences=str(bad)))
+
+
+def test_embedded_cluster_is_loopback_and_without_dashboard_takes_no_fixed_port():
+    """connect(dashboard=None) with 8787 taken: no 'port in use' fallback (the scheduler's
+    HTTP routes go to an ephemeral port) and every listener is on 127.0.0.1."""
+    import socket
+    import warnings
+
+    from fmapflow.workflow.run import connect
+
+    with socket.socket() as busy:
+        busy.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            busy.bind(("127.0.0.1", 8787))
+        except OSError:
+            pass  # already taken by someone else: just as good for this test
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            with connect(workers=1, dashboard=None) as c:
+                assert c.submit(sum, [1, 2]).result() == 3
+                sched = c.cluster.scheduler
+                assert sched.address.startswith("tcp://127.0.0.1:")
+                assert sched.http_server.port != 8787
+                info = c.scheduler_info()
+                assert all(w.startswith("tcp://127.0.0.1:") for w in info["workers"])
+    assert not [w for w in caught if "already in use" in str(w.message)]

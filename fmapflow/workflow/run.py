@@ -104,6 +104,10 @@ def connect(
         # never listen beyond this machine unless the user starts a cluster themselves
         "host": "127.0.0.1", "dashboard_address": dashboard,
     }
+    if dashboard is None:
+        # the scheduler still serves its health routes over HTTP, by default on 8787:
+        # an ephemeral loopback port instead, so side-by-side runs do not fight over it
+        kwargs["scheduler_kwargs"] = {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
     if memory_limit:
         kwargs["memory_limit"] = memory_limit
     with LocalCluster(**kwargs) as cluster, Client(cluster) as client:
