@@ -10,6 +10,10 @@ done against the seconds since the stage's run started, as a PNG; with ``--json`
 writes the parsed series.  A resumed run starts its clock again: the last run in the log is
 drawn unless ``--all``.
 
+``--gantt JSON PNG`` also draws every computed task as a bar on its worker's row, from the
+``timeline`` of a run summary (``fmapflow run``'s returned summary, or a benchmark JSON that
+holds one): idle gaps show where the scheduler, not the CPU, was the limit.
+
 Example::
 
     .venv/bin/python benchmarks/plot_run_progress.py /tmp/b8401/log.txt \\
@@ -88,6 +92,47 @@ def plot(run: dict, path: Path, title: str) -> Path:
     return path
 
 
+def find_timeline(doc):
+    """The first ``"timeline"`` list in a run summary or a benchmark JSON holding one."""
+    if isinstance(doc, dict):
+        if isinstance(doc.get("timeline"), list):
+            return doc["timeline"]
+        for v in doc.values():
+            found = find_timeline(v)
+            if found is not None:
+                return found
+    return None
+
+
+def plot_gantt(timeline: list, path: Path, title: str) -> Path:
+    """One row per worker, one bar per computed task (its start = finish - task seconds)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    workers = sorted({w for _, w, _, _ in timeline}, key=str)
+    stages = list(dict.fromkeys(s for s, _, _, _ in timeline))
+    colours = {s: f"C{k % 10}" for k, s in enumerate(stages)}
+    fig = Figure(figsize=(9.0, 1.2 + 0.5 * len(workers)), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    for row, w in enumerate(workers):
+        for stage in stages:
+            bars = [((end - sec) / 60.0, sec / 60.0) for s, ww, end, sec in timeline
+                    if ww == w and s == stage]
+            if bars:
+                ax.broken_barh(bars, (row - 0.4, 0.8), color=colours[stage],
+                               label=stage if row == 0 or stage not in
+                               ax.get_legend_handles_labels()[1] else None)
+    ax.set_yticks(range(len(workers)), [str(w) for w in workers])
+    ax.set_xlabel("minutes since submission")
+    ax.legend(fontsize=7, loc="upper right", ncols=min(4, len(stages)))
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return path
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("log", type=Path, help="log of fmapflow run / bench_multilevel.py")
@@ -95,7 +140,22 @@ def main(argv=None) -> int:
     p.add_argument("--json", type=Path, help="also write the parsed series")
     p.add_argument("--title", default=None)
     p.add_argument("--all", action="store_true", help="one PNG per run in the log")
+    p.add_argument("--gantt", type=Path, nargs=2, metavar=("JSON", "PNG"),
+                   help="also draw the tasks per worker from the 'timeline' of a run "
+                   "summary or benchmark JSON")
     args = p.parse_args(argv)
+    if args.gantt:
+        src, png = args.gantt
+        try:
+            timeline = find_timeline(json.loads(src.read_text()))
+        except (OSError, ValueError) as exc:
+            print(f"{src}: {exc}", file=sys.stderr)
+            return 2
+        if not timeline:
+            print(f"{src}: no 'timeline' (runs before it was recorded have none)",
+                  file=sys.stderr)
+            return 2
+        print(f"wrote {plot_gantt(timeline, png, args.title or f'{src.name}: tasks per worker')}")
     try:
         runs = parse(args.log.read_text(errors="replace").splitlines())
     except OSError as exc:

@@ -77,6 +77,11 @@ def test_run_finishes_with_a_consistent_network(finished):
         assert np.max(errs) < 1e-3
     st = run_status(store, verify=True)
     assert st["finished"] and st["stages"]["level 1"] == {"done": 2, "total": 2}
+    # the timeline: one entry per computed task, on a worker, finished after it ran
+    tl = summary["timeline"]
+    assert len(tl) == sum(_computed(summary).values())
+    assert {s for s, *_ in tl} == {s for s, n in _computed(summary).items() if n}
+    assert all(w != "local" and 0 < sec <= end + 1e-3 for _, w, end, sec in tl)
 
 
 def test_rerun_skips_everything_and_changes_nothing(finished, client, chairs):

@@ -321,6 +321,7 @@ def _run(client, st: RunStore, ids, paths, cfg: Config) -> dict[str, Any]:
     prog = _Progress({s: sum(1 for v in stage_of.values() if v == s) for s in stages})
     results: list[dict] = []
     errors: list[dict] = []
+    timeline: list[list] = []  # [stage, worker, finished at (s after submission), task s]
     for fut in as_completed(futs):
         stage = stage_of[fut.key]
         if fut.status == "error":
@@ -332,10 +333,15 @@ def _run(client, st: RunStore, ids, paths, cfg: Config) -> dict[str, Any]:
             continue
         r = fut.result()
         results.append(r)
+        if r.get("status") == "computed":
+            timeline.append([stage, str(r.get("worker", "?")),
+                             round(time.perf_counter() - prog.t0, 3),
+                             round(float(r.get("seconds", 0.0)), 3)])
         prog.update(stage, r.get("status") == "skipped")
     summary = _summarize(st, results, errors, stages, stage_of, time.perf_counter() - t0)
     # when each stage's last task finished (s after submission), and the task time spent
     summary["stage_finished_at"] = prog.last_done
+    summary["timeline"] = timeline
     summary["stage_task_seconds"] = {
         s: float(sum(r.get("seconds", 0.0) for r in results
                      if r.get("status") == "computed" and _stage_of_node(r["node"]) == s))
