@@ -228,6 +228,7 @@ def _cmd_coseg(args: argparse.Namespace) -> int:
                                smoothness=args.smoothness, shapes=args.shapes,
                                plot=not args.no_plot, method=args.method,
                                max_parts=args.max_parts, merge_effect=args.merge_effect,
+                               merge_area_ratio=args.merge_area_ratio,
                                merge_exclusive=args.merge_exclusive, heat=args.heat)
     log.info("%d subspaces of (14); %d parts over %d shapes: %s", res["n_groups"],
              res["n_parts"], res["n_shapes"], " ".join(str(g) for g in res["parts"]))
@@ -494,7 +495,13 @@ without any of them the whole shape is used.
                    help="most parts the clustering may find (default 8; refined only)")
     c.add_argument("--merge-effect", type=float, default=0.3,
                    help="clusters whose face signatures differ by less than this effect "
-                   "size (Cohen's d) and cover equal areas are one part (default 0.3)")
+                   "size (Cohen's d) and cover about equal areas are instances of one part "
+                   "(default 0.3; 0 = never merge)")
+    c.add_argument("--merge-area-ratio", type=float, default=0.25,
+                   help="... and whose areas differ by less than this |log ratio| (median "
+                   "over the shapes; default 0.25, within 28%%). Looser values (0.5 / 0.5) "
+                   "merge a leg cluster that holds a little of the back post on the COSEG "
+                   "chairs, but merge distinct parts of box-like shapes")
     c.add_argument("--merge-exclusive", action="store_true",
                    help="also merge parts that are variants of one part on different shapes "
                    "(almost never on the same shape, touching the same parts: legs on some "
