@@ -329,17 +329,20 @@ def main(argv=None) -> int:
                    help="co-segmentation methods to run (default all three; "
                    "refined-exclusive also merges parts that are variants of one part on "
                    "different shapes, fmapflow coseg --merge-exclusive)")
-    p.add_argument("--merge-effect", type=float, default=0.3,
+    p.add_argument("--merge-effect", type=float, default=0.4,
                    help="max_effect of merge_instances (Cohen's d of the signatures)")
-    p.add_argument("--merge-area-ratio", type=float, default=0.25,
+    p.add_argument("--merge-area-ratio", type=float, default=0.35,
                    help="max_area_ratio of merge_instances (median |log area ratio|)")
     p.add_argument("--max-parts", type=int, default=8)
+    p.add_argument("--merge-on", choices=["mrf", "nearest"], default="mrf",
+                   help="statistics of instance merging: MRF segments or nearest prototypes")
     p.add_argument("--heat", type=float, default=8.0)
     args = p.parse_args(argv)
     METHODS[:] = args.methods
     args.work.mkdir(parents=True, exist_ok=True)
     options = {"merge_effect": args.merge_effect,
-               "merge_area_ratio": args.merge_area_ratio, "max_parts": args.max_parts,
+               "merge_area_ratio": args.merge_area_ratio, "merge_on": args.merge_on,
+               "max_parts": args.max_parts,
                "heat": args.heat}
     build = not args.no_build
     doc = {"benchmark": "coseg", "data": str(args.data), "work": str(args.work),

@@ -493,15 +493,13 @@ without any of them the whole shape is used.
                    "subspaces: the paper's MRF over the (14) subspaces only")
     c.add_argument("--max-parts", type=int, default=8,
                    help="most parts the clustering may find (default 8; refined only)")
-    c.add_argument("--merge-effect", type=float, default=0.3,
+    c.add_argument("--merge-effect", type=float, default=0.4,
                    help="clusters whose face signatures differ by less than this effect "
-                   "size (Cohen's d) and cover about equal areas are instances of one part "
-                   "(default 0.3; 0 = never merge)")
-    c.add_argument("--merge-area-ratio", type=float, default=0.25,
+                   "size (Cohen's d) and cover about equal areas are instances of one part, "
+                   "measured on an MRF segment per cluster (default 0.4; 0 = never merge)")
+    c.add_argument("--merge-area-ratio", type=float, default=0.35,
                    help="... and whose areas differ by less than this |log ratio| (median "
-                   "over the shapes; default 0.25, within 28%%). Looser values (0.5 / 0.5) "
-                   "merge a leg cluster that holds a little of the back post on the COSEG "
-                   "chairs, but merge distinct parts of box-like shapes")
+                   "over the shapes; default 0.35, within a factor 1.4)")
     c.add_argument("--merge-exclusive", action="store_true",
                    help="also merge parts that are variants of one part on different shapes "
                    "(almost never on the same shape, touching the same parts: legs on some "

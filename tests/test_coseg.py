@@ -339,6 +339,17 @@ def test_cosegment_generated_chairs_refined(oracle_chairs):
     assert recall[2] >= 0.4, recall  # legs
 
 
+def test_cosegment_rejects_unknown_options(oracle_chairs):
+    from fmapflow.geometry.basis import face_integrals
+
+    gens, shapes, bases, net, adj = oracle_chairs
+    args = (net, [face_integrals(b) for b in bases], [a[0] for a in adj], [a[1] for a in adj])
+    with pytest.raises(ValueError, match="merge_on"):
+        cosegment(*args, merge_on="labels")
+    with pytest.raises(ValueError, match="method"):
+        cosegment(*args, method="kmeans")
+
+
 def test_cosegment_labels_consistent_under_shape_order(oracle_chairs):
     """One set of prototypes serves every shape: permuting the shapes permutes the labels
     of each shape only through a single global relabelling (here: none)."""
@@ -434,6 +445,11 @@ def test_merge_instances_merges_alike_clusters_only():
     areas2 = [np.where(z == 1, a / 3.0, a) for z, a in zip(assign, areas, strict=True)]
     parts2, _, ratio2 = merge_instances(assign, sig, areas2, 3)
     assert parts2 == [[0], [1], [2]] and ratio2[0, 1] > 1.0
+    # unassigned faces (-1) count nowhere: the statistics of the assigned ones are kept
+    assign3 = [np.where(np.arange(600) % 7 == 0, -1, z) for z in assign]
+    parts3, effect3, _ = merge_instances(assign3, sig, areas, 3)
+    assert parts3 == [[0, 1], [2]] and np.isfinite(effect3).all()
+    assert abs(effect3[0, 2] - effect[0, 2]) < 0.3 * effect[0, 2]
 
 
 def test_spectral_signature_is_scale_and_sign_invariant():

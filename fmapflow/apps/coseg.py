@@ -31,6 +31,10 @@ Pure numpy/scipy on arrays (plus the optional PyMaxflow graph-cut library).  Thr
    one part; instances are intrinsically alike and congruent, so clusters whose
    heat-kernel-type face signatures (:func:`spectral_signature`) differ by a small effect
    size and which cover equal areas on each shape are merged (:func:`merge_instances`).
+   Those statistics are taken on the MRF segmentation with one label per cluster (the
+   clusters' faces after (15)-(17), boundaries on sharp edges), not on each face's nearest
+   prototype: a nearest-prototype cluster of a rear leg also holds the foot of the back
+   post it continues into, which makes it look neither alike nor congruent.
    The unary of part k (16) is then the distance of the face's latent coordinates to the
    nearest prototype of part k (:func:`prototype_unaries`).
    Labels are consistent across shapes by construction: one set of prototypes serves all.
@@ -831,7 +835,7 @@ def merge_instances(
     Parameters
     ----------
     assignments : N int arrays (F_s,)
-        Nearest prototype of every face.
+        Prototype (cluster) of every face; -1 = unassigned, ignored.
     signatures : N arrays (F_s, T)
     face_areas : N arrays (F_s,) or None
     n_prototypes : int
@@ -847,8 +851,11 @@ def merge_instances(
     mass, s1, s2 = np.zeros(k), np.zeros((k, T)), np.zeros((k, T))
     per = np.zeros((len(assignments), k))
     for s, z in enumerate(assignments):
+        z = np.asarray(z, dtype=np.int64)
         H = np.asarray(signatures[s], dtype=float)
         a = np.ones(len(z)) if face_areas is None else np.asarray(face_areas[s], dtype=float)
+        ok = z >= 0
+        z, H, a = z[ok], H[ok], a[ok]
         a = a / a.sum() if a.sum() > 0 else a
         np.add.at(mass, z, a)
         np.add.at(per[s], z, a)
@@ -1056,9 +1063,10 @@ def cosegment(
     heat: float = 8.0,
     max_parts: int = 8,
     n_parts: int | None = None,
-    merge_effect: float = 0.3,
-    merge_area_ratio: float = 0.25,
+    merge_effect: float = 0.4,
+    merge_area_ratio: float = 0.35,
     merge_exclusive: bool = False,
+    merge_on: str = "mrf",
     samples_per_shape: int = 300,
     mrf_shapes: Sequence[int] | None = None,
     seed: int = 0,
@@ -1116,6 +1124,15 @@ def cosegment(
         the number of clusters).
     merge_effect, merge_area_ratio : float
         ``max_effect`` and ``max_area_ratio`` of :func:`merge_instances` (0: no merging).
+        Defaults 0.4 and 0.35 for statistics on MRF segments (``merge_on="mrf"``); they
+        merge the four legs of the COSEG chairs (harmonized accuracy 0.891 against 0.827
+        with nearest-prototype statistics at 0.3 / 0.25) and change nothing on generated
+        chairs (0.801, and the oracle network of the tests), where looser values on
+        nearest-prototype statistics merge distinct box-like parts.
+    merge_on : {"mrf", "nearest"}
+        Where :func:`merge_instances` takes its area and signature statistics: on an MRF
+        segmentation with one label per cluster (default; one more MRF pass), or on the
+        nearest prototype of every face (cheaper, noisier).
     merge_exclusive : bool
         ``"refined"``: after the MRF, merge parts that are variants of one part on
         different shapes (:func:`merge_exclusive_parts`: almost never on one shape, same
@@ -1132,6 +1149,8 @@ def cosegment(
     """
     if method not in ("refined", "subspaces"):
         raise ValueError(f"method must be 'refined' or 'subspaces', got {method!r}")
+    if merge_on not in ("mrf", "nearest"):
+        raise ValueError(f"merge_on must be 'mrf' or 'nearest', got {merge_on!r}")
     Y = np.asarray(net.Y, dtype=float)
     Yp = np.asarray(net.Y_pinv, dtype=float)
     ks = np.asarray(getattr(net, "basis_sizes", np.full(Y.shape[0], Y.shape[2])))
@@ -1187,19 +1206,6 @@ def cosegment(
     E = [latent_face_embedding(Y[s][rows], fcs[s], evals=ev(s), heat=heat) for s in range(N)]
     C, info = consistent_parts(E, face_areas, max_parts=max_parts, n_parts=n_parts,
                                samples_per_shape=samples_per_shape, seed=seed)
-    assign = [np.argmax(E[s] @ C.T, axis=1) for s in range(N)]
-    if evals is not None and merge_effect > 0 and len(C) > 1:
-        sig = [spectral_signature(fcs[s], evals[s]) for s in range(N)]
-        parts, effect, ratio = merge_instances(assign, sig, face_areas, len(C),
-                                               max_effect=merge_effect,
-                                               max_area_ratio=merge_area_ratio)
-        info["merge_effect"] = effect.round(4).tolist()
-        info["merge_area_ratio"] = ratio.round(4).tolist()
-    else:
-        parts = [[j] for j in range(len(C))]
-    info.update({"method": method, "n_prototypes": int(len(C)), "latent_rows": len(rows),
-                 "heat": float(heat)})
-
     def solve_mrfs(parts):
         labels, presence = [], np.zeros((N, len(parts)), dtype=bool)
         for s in range(N):
@@ -1215,6 +1221,22 @@ def cosegment(
             labels.append(z.astype(np.int64))
             presence[s, np.unique(z)] = True
         return labels, presence
+
+    if merge_on == "mrf" and len(C) > 1 and evals is not None and merge_effect > 0:
+        assign = solve_mrfs([[j] for j in range(len(C))])[0]
+    else:
+        assign = [np.argmax(E[s] @ C.T, axis=1) for s in range(N)]
+    if evals is not None and merge_effect > 0 and len(C) > 1:
+        sig = [spectral_signature(fcs[s], evals[s]) for s in range(N)]
+        parts, effect, ratio = merge_instances(assign, sig, face_areas, len(C),
+                                               max_effect=merge_effect,
+                                               max_area_ratio=merge_area_ratio)
+        info["merge_effect"] = effect.round(4).tolist()
+        info["merge_area_ratio"] = ratio.round(4).tolist()
+    else:
+        parts = [[j] for j in range(len(C))]
+    info.update({"method": method, "n_prototypes": int(len(C)), "latent_rows": len(rows),
+                 "heat": float(heat)})
 
     labels, presence = solve_mrfs(parts)
     if merge_exclusive and len(parts) > 1:
