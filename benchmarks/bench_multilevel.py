@@ -110,6 +110,9 @@ def one_run(shapes: Path, store: Path, workers: int, cfg: Config, memory_limit: 
         "set_aside": len(summary["set_aside"]),
         "worker_peak_rss_mib": sorted(rss.values()),
         "store_mib": _du_mib(store),
+        # every computed task: [stage, worker, finished at, task s] (plot_run_progress.py
+        # --gantt draws it)
+        "timeline": summary.get("timeline", []),
     }
 
 
