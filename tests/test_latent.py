@@ -276,7 +276,13 @@ def test_cycle_consistency_on_shared_support():
 def test_joint_diagonalization_is_needed():
     """Plain GN from (9) has to find the common un-mixing rotation through the penalty alone,
     shape by shape; on partial networks with tied singular values it stalls in a wrong
-    local minimum or converges far too slowly, while the un-mixing step is exact at once."""
+    local minimum or converges far too slowly, while the un-mixing step is exact at once.
+
+    Which of the two happens depends on the basis LAPACK returns inside the tied singular
+    subspaces, i.e. on the BLAS build and CPU (on one machine all three cases stall, on an
+    AMD EPYC one converges slowly and one ends just below 1e-3): every case must end its
+    50 GN iterations at least 1e4 times less accurate than the un-mixing, and one must stall
+    outright."""
     failures = 0
     for N, K, L, presence, spread, seed, variable_k in [
         (12, 12, 16, 0.9, 0.0, 0, True),
@@ -294,7 +300,8 @@ def test_joint_diagonalization_is_needed():
         )
         failures += bad
         assert np.all(np.diff(svd.objective) <= 0)
-    assert failures == 3
+        assert np.mean(map_errors(svd, X, ks)) > 1e4 * max(np.max(map_errors(jd, X, ks)), 1e-14)
+    assert failures >= 1
 
 
 @pytest.mark.parametrize("spread", [0.0, 0.3])
