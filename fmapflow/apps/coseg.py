@@ -1222,11 +1222,14 @@ def cosegment(
             presence[s, np.unique(z)] = True
         return labels, presence
 
-    if merge_on == "mrf" and len(C) > 1 and evals is not None and merge_effect > 0:
-        assign = solve_mrfs([[j] for j in range(len(C))])[0]
+    singles = [[j] for j in range(len(C))]
+    merging = evals is not None and merge_effect > 0 and len(C) > 1
+    per_cluster = solve_mrfs(singles) if merging and merge_on == "mrf" else None
+    if per_cluster is not None:
+        assign = per_cluster[0]
     else:
         assign = [np.argmax(E[s] @ C.T, axis=1) for s in range(N)]
-    if evals is not None and merge_effect > 0 and len(C) > 1:
+    if merging:
         sig = [spectral_signature(fcs[s], evals[s]) for s in range(N)]
         parts, effect, ratio = merge_instances(assign, sig, face_areas, len(C),
                                                max_effect=merge_effect,
@@ -1234,11 +1237,13 @@ def cosegment(
         info["merge_effect"] = effect.round(4).tolist()
         info["merge_area_ratio"] = ratio.round(4).tolist()
     else:
-        parts = [[j] for j in range(len(C))]
+        parts = singles
     info.update({"method": method, "n_prototypes": int(len(C)), "latent_rows": len(rows),
                  "heat": float(heat)})
 
-    labels, presence = solve_mrfs(parts)
+    # nothing merged: the per-cluster MRF of the statistics is already the answer
+    labels, presence = (per_cluster if per_cluster is not None and parts == singles
+                        else solve_mrfs(parts))
     if merge_exclusive and len(parts) > 1:
         roles = merge_exclusive_parts(labels, adjacency, face_areas)
         info["exclusive_merges"] = [g for g in roles if len(g) > 1]

@@ -343,9 +343,7 @@ def _run(client, st: RunStore, ids, paths, cfg: Config) -> dict[str, Any]:
     summary["stage_finished_at"] = prog.last_done
     summary["timeline"] = timeline
     summary["stage_task_seconds"] = {
-        s: float(sum(r.get("seconds", 0.0) for r in results
-                     if r.get("status") == "computed" and _stage_of_node(r["node"]) == s))
-        for s in stages
+        s: float(sum(sec for st_, _, _, sec in timeline if st_ == s)) for s in stages
     }
     if errors:
         raise FmapflowError(
