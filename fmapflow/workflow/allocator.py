@@ -1,0 +1,67 @@
+"""glibc malloc settings for worker processes.
+
+Dask's nanny starts every worker with ``MALLOC_TRIM_THRESHOLD_=65536``
+(``distributed.nanny.pre-spawn-environ``) so that freed memory goes back to the OS.
+Setting any malloc threshold also switches off glibc's *dynamic* mmap threshold, which
+otherwise rises to the size of the large temporaries a process keeps freeing.  It then stays
+at 128 KiB: every NumPy temporary above that size (a 900 x 900 block of (7) is 6.5 MB) is a
+fresh ``mmap`` whose pages fault in and are zeroed, and is unmapped again when freed.  On a
+level-1 group of 28 generated chairs that made the task 1.8x slower in a worker than in a
+plain process (17.5 s against 9.6 s; matching 2.9x, (8) 3.3x slower).
+
+:func:`tune_allocator` restores a high mmap threshold (32 MiB, glibc's own upper bound for
+the dynamic one) and trims only above 128 MiB of free heap, once per process, at the start
+of every task, so it holds on any cluster (embedded ``LocalCluster``, ``dask worker`` under
+SLURM or Kubernetes) without a change to the workers' environment.  Set
+``FMAPFLOW_MALLOC_TUNING=0`` to keep the allocator as the worker started it.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import sys
+
+from ..log import get_logger
+
+__all__ = ["tune_allocator", "MMAP_THRESHOLD", "TRIM_THRESHOLD"]
+
+log = get_logger("fmapflow.workflow.allocator")
+
+MMAP_THRESHOLD = 32 * 1024 * 1024
+TRIM_THRESHOLD = 128 * 1024 * 1024
+# mallopt parameter numbers of glibc's <malloc.h>
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+
+_state: dict[str, bool] = {}
+
+
+def tune_allocator() -> bool:
+    """Raise glibc's mmap and trim thresholds in this process (once).
+
+    Returns
+    -------
+    bool
+        True if the settings are in effect (now or from an earlier call); False where they
+        do not apply (not Linux/glibc, or ``FMAPFLOW_MALLOC_TUNING=0``).
+    """
+    if "done" in _state:
+        return _state["done"]
+    ok = False
+    if os.environ.get("FMAPFLOW_MALLOC_TUNING", "1") != "0" and sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+            mallopt = libc.mallopt
+        except (OSError, AttributeError):  # musl and others: no mallopt
+            mallopt = None
+        if mallopt is not None:
+            mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+            mallopt.restype = ctypes.c_int
+            ok = bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(
+                mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD))
+            if not ok:
+                log.warning("mallopt refused the allocator settings; tasks may run slower")
+    _state["done"] = ok
+    return ok
