@@ -67,3 +67,46 @@ def test_tuning_can_be_switched_off():
         pytest.skip("glibc without mallinfo2")
     assert r["tuned"] is False
     assert r["after"] >= 4 * 1024 * 1024
+
+
+RELEASE = textwrap.dedent("""
+    import json
+    import numpy as np
+    from fmapflow.workflow.allocator import release_free_memory, tune_allocator
+
+    def rss_mib():
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * 4096 / 2**20
+
+    tune_allocator()
+    keep = [np.ones(1 << 17) for _ in range(96)]  # 96 x 1 MiB, on the heap once tuned
+    held = rss_mib()
+    del keep
+    freed = rss_mib()
+    released = release_free_memory()
+    print(json.dumps({"held": held, "freed": freed, "after": rss_mib(),
+                      "released": released}))
+""")
+
+
+def test_free_heap_goes_back_to_the_os_when_a_task_ends():
+    import json
+
+    out = subprocess.run([sys.executable, "-c", RELEASE], capture_output=True, text=True,
+                         check=True, env={**os.environ, "FMAPFLOW_MALLOC_TUNING": "1"})
+    r = json.loads(out.stdout)
+    assert r["released"]
+    assert r["held"] - r["freed"] < 32  # below the trim threshold: kept by malloc
+    assert r["freed"] - r["after"] > 64  # malloc_trim returned it
+
+
+def test_tasks_stay_picklable_by_reference():
+    import pickle
+
+    from fmapflow.workflow import tasks
+
+    for name in ("scan_batch", "solve_shape_group", "interlatent_task",
+                 "solve_latent_group", "compose_batch"):
+        fn = getattr(tasks, name)
+        assert fn.__wrapped__.__name__ == name
+        assert pickle.loads(pickle.dumps(fn)) is fn

@@ -31,7 +31,7 @@ from ..maps.rigid import RIGID_ARRAY_NAMES, rigid_shape_from_arrays, rigid_shape
 from ..network.data import PairCorrespondences
 from ..network.latent import extract_latent
 from ..network.recovery import recover_maps
-from .allocator import tune_allocator
+from .allocator import worker_task
 from .store import RunStore, init_path, level_path, network_path
 
 __all__ = [
@@ -97,6 +97,7 @@ def _worker_name() -> str:
 
 
 # -- stage 0: scan ------------------------------------------------------------------------
+@worker_task
 def scan_batch(items: list[tuple[str, str]], config: dict) -> list[dict[str, Any]]:
     """Load and validate shapes, compute their D2 descriptors (paper 3.2).
 
@@ -112,7 +113,6 @@ def scan_batch(items: list[tuple[str, str]], config: dict) -> list[dict[str, Any
         Per shape ``{"id", "ok", "d2", "n_vertices", "manifold"}`` or ``{"id", "ok": False,
         "error"}`` for a shape set aside.
     """
-    tune_allocator()
     cfg = Config(**config)
     out = []
     for sid, path in items:
@@ -221,6 +221,7 @@ def _prepare(shapes, samples, matcher: str, bases_big, seed: int) -> list:
     ]
 
 
+@worker_task
 def solve_shape_group(
     store_path: str, group: int, members: list[int], config: dict, *deps: Any
 ) -> dict[str, Any]:
@@ -229,7 +230,6 @@ def solve_shape_group(
     Shapes whose basis fails are set aside (listed in the result) and the group is solved
     without them.  Writes ``levels/1/<group>``.
     """
-    tune_allocator()
     store = RunStore(store_path, mode="r+")
     node = level_path(1, group)
     done = store.finished(node)
@@ -530,6 +530,7 @@ def init_tasks(edges) -> dict[int, list[int]]:
     return {a: sorted(bs) for a, bs in sorted(out.items())}
 
 
+@worker_task
 def interlatent_task(
     store_path: str, level: int, group: int, member: int, neighbors: list[int], config: dict,
     *deps: Any,
@@ -538,7 +539,6 @@ def interlatent_task(
     each of its ``neighbors`` (positions in the group's member list, see :func:`init_tasks`),
     in both directions, from ``config.interlatent_pairs`` random shape pairs per edge
     matched once.  Writes ``levels/<level>/<group>/init/<member>``."""
-    tune_allocator()
     from ..maps.initial import prepare_matching
     from ..network.interlatent import interlatent_map
 
@@ -686,13 +686,13 @@ def keep_member_spaces(
     return out, pinv, [len(e) for e in extra]
 
 
+@worker_task
 def solve_latent_group(
     store_path: str, level: int, group: int, config: dict, *deps: Any
 ) -> dict[str, Any]:
     """Single-level algorithm on the latent spaces of an upper-level group: (7) with the
     inter-latent maps as correspondences (C = I, D = Xbar_kl^init), then (8).
     Writes ``levels/<level>/<group>`` (``Y``: ``Ybar_{k,G}``)."""
-    tune_allocator()
     store = RunStore(store_path, mode="r+")
     node = level_path(level, group)
     done = store.finished(node)
@@ -745,10 +745,10 @@ def solve_latent_group(
 
 
 # -- the network: composition (10) ------------------------------------------------------
+@worker_task
 def compose_batch(store_path: str, batch: int, shapes: list[int], *deps: Any) -> dict[str, Any]:
     """Compose ``Y_i`` in the unified latent space for a batch of shapes (10).
     Writes ``network/<batch>``."""
-    tune_allocator()
     store = RunStore(store_path, mode="r+")
     node = network_path(batch)
     done = store.finished(node)
