@@ -92,16 +92,16 @@ def plot(run: dict, path: Path, title: str) -> Path:
     return path
 
 
-def find_timeline(doc):
-    """The first ``"timeline"`` list in a run summary or a benchmark JSON holding one."""
+def find_timelines(doc) -> list:
+    """Every ``"timeline"`` list of a run summary or a benchmark JSON, in document order
+    (``bench_multilevel.py --speedup`` holds two runs: 1 worker, then N)."""
     if isinstance(doc, dict):
         if isinstance(doc.get("timeline"), list):
-            return doc["timeline"]
-        for v in doc.values():
-            found = find_timeline(v)
-            if found is not None:
-                return found
-    return None
+            return [doc["timeline"]]
+        return [t for v in doc.values() for t in find_timelines(v)]
+    if isinstance(doc, list):
+        return [t for v in doc for t in find_timelines(v)]
+    return []
 
 
 def plot_gantt(timeline: list, path: Path, title: str) -> Path:
@@ -143,14 +143,21 @@ def main(argv=None) -> int:
     p.add_argument("--gantt", type=Path, nargs=2, metavar=("JSON", "PNG"),
                    help="also draw the tasks per worker from the 'timeline' of a run "
                    "summary or benchmark JSON")
+    p.add_argument("--gantt-run", type=int, default=-1, metavar="I",
+                   help="which run's timeline when the JSON holds several (default -1: "
+                   "the last, e.g. the N-worker run of --speedup)")
     args = p.parse_args(argv)
     if args.gantt:
         src, png = args.gantt
         try:
-            timeline = find_timeline(json.loads(src.read_text()))
+            timelines = find_timelines(json.loads(src.read_text()))
         except (OSError, ValueError) as exc:
             print(f"{src}: {exc}", file=sys.stderr)
             return 2
+        try:
+            timeline = timelines[args.gantt_run]
+        except IndexError:
+            timeline = None
         if not timeline:
             print(f"{src}: no 'timeline' (runs before it was recorded have none)",
                   file=sys.stderr)
