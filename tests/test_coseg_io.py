@@ -18,13 +18,15 @@ from fmapflow.workflow.store import RunStore
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> tuple[Path, Path, list[str]]:
     from fmapflow.synth.collection import write_collection
-    from fmapflow.workflow import run_collection
+    from fmapflow.workflow import connect, run_collection
 
     root = tmp_path_factory.mktemp("coseg_io")
     write_collection(root / "coll", family="chairs", count=6, seed=0)
     store = root / "run.zarr"
-    summary = run_collection(root / "coll" / "shapes", store,
-                             config=Config(levels=1, basis_size=20, samples=40), workers=1)
+    # dashboard=None: no fight over port 8787 with another cluster on the box
+    with connect(workers=1, dashboard=None) as client:
+        summary = run_collection(root / "coll" / "shapes", store, client=client,
+                                 config=Config(levels=1, basis_size=20, samples=40))
     assert summary["finished"]
     return store, root / "coll", list(RunStore(store).meta["shapes"]["ids"])
 
