@@ -154,10 +154,11 @@ def main(argv=None) -> int:
         except (OSError, ValueError) as exc:
             print(f"{src}: {exc}", file=sys.stderr)
             return 2
-        try:
-            timeline = timelines[args.gantt_run]
-        except IndexError:
-            timeline = None
+        if timelines and not -len(timelines) <= args.gantt_run < len(timelines):
+            print(f"{src}: --gantt-run {args.gantt_run}, but it holds {len(timelines)} "
+                  "timelines", file=sys.stderr)
+            return 2
+        timeline = timelines[args.gantt_run] if timelines else None
         if not timeline:
             print(f"{src}: no 'timeline' (runs before it was recorded have none)",
                   file=sys.stderr)
