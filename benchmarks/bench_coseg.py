@@ -314,9 +314,10 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "coseg.json")
     p.add_argument("--skip", nargs="*", default=[],
                    choices=["coseg_chairs", "generated", "shrec07"])
-    p.add_argument("--matchers", nargs="+", default=["rigid", "auto"],
-                   choices=["auto", "rigid", "spectral"],
-                   help="matchers of the coseg_chairs networks (default rigid and auto)")
+    p.add_argument("--matchers", nargs="+", default=["upright", "rigid", "auto"],
+                   choices=["auto", "rigid", "spectral", "upright"],
+                   help="matchers of the coseg_chairs networks (default upright, rigid and "
+                   "auto)")
     p.add_argument("--gen-count", type=int, default=24)
     p.add_argument("--gen-seed", type=int, default=0)
     p.add_argument("--shrec-classes", nargs="+",

@@ -341,9 +341,13 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
                    "a graph node (default 2000)")
     r.add_argument("--interlatent-pairs", type=int, default=60,
                    help="shape pairs per latent-space pair in (12) (default 60)")
-    r.add_argument("--matcher", default="auto", choices=["auto", "rigid", "spectral"],
+    r.add_argument("--matcher", default="auto",
+                   choices=["auto", "rigid", "spectral", "upright"],
                    help="initial correspondences: rigid alignment (man-made, soups), spectral "
-                   "(organic, near-isometric), auto (default: from the meshes)")
+                   "(organic, near-isometric), upright (+Y-up furniture whose parts' "
+                   "proportions differ, e.g. stools and bar chairs among chairs: support "
+                   "surfaces aligned and heights warped; ~40x slower than rigid), auto "
+                   "(default: rigid or spectral from the meshes)")
     r.add_argument("--latent-graph", default="knn", choices=["knn", "complete"],
                    help="which latent-space pairs get an initial map at upper levels "
                    "(default knn)")

@@ -43,9 +43,10 @@ class Config:
     levels : int or None
         Depth of the hierarchy (1 = single-level); None chooses it from the collection size
         (:func:`fmapflow.network.grouping.levels_for`).  Stored resolved.
-    matcher : {"auto", "rigid", "spectral"}
-        Pairwise initial correspondences (:mod:`fmapflow.maps.initial`); "auto" picks from
-        the shapes.  Stored resolved.
+    matcher : {"auto", "rigid", "spectral", "upright"}
+        Pairwise initial correspondences (:mod:`fmapflow.maps.initial`); "auto" picks rigid
+        or spectral from the shapes; "upright" (:mod:`fmapflow.maps.upright`) is for +Y-up
+        collections whose parts' proportions differ.  Stored resolved.
     pair_knn : int
         Level-1 pair graph: each shape is matched to its ``pair_knn`` nearest group mates
         in D2 (both directions, the graph made connected); 0 = all ordered pairs (the

@@ -280,13 +280,15 @@ def test_rigid_data_round_trip_gives_the_same_alignments(chairs):
     gens, rs = chairs
     arrays = rigid_shapes_to_arrays(rs[:4])
     assert all(a.dtype.kind in "if" for a in arrays.values())
-    assert sorted(arrays) == sorted(RIGID_ARRAY_NAMES)
+    assert sorted(arrays) == sorted([*RIGID_ARRAY_NAMES, "normals"])
     back = [rigid_shape_from_arrays(arrays, k, gens[k].vertices, shape_id=gens[k].id)
             for k in range(4)]
     for a, b in zip(rs[:4], back, strict=True):
         for name in ("center", "axes", "variances", "points", "neighbors", "grid", "grid_lo",
                      "grid_dims", "sample_ids", "sample_points"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        # normals are stored in float32 (only their direction matters)
+        np.testing.assert_allclose(a.normals, b.normals, atol=1e-6)
         assert (a.area, a.radius, a.grid_step, a.n_vertices) == (
             b.area, b.radius, b.grid_step, b.n_vertices)
         assert b.neighbors.dtype == a.neighbors.dtype and b.grid.dtype == a.grid.dtype
@@ -297,6 +299,9 @@ def test_rigid_data_round_trip_gives_the_same_alignments(chairs):
     )
     with pytest.raises(ValueError, match="vertices"):
         rigid_shape_from_arrays(arrays, 0, gens[0].vertices[:-1], shape_id="x")
+    # data of an older version (no normals) still loads, without normals
+    old = {k: v for k, v in arrays.items() if k != "normals"}
+    assert rigid_shape_from_arrays(old, 1, gens[1].vertices).normals is None
 
 
 def test_candidates_are_distinct_and_sorted(chairs):

@@ -6,7 +6,9 @@ The production pipeline turns raw shapes into the network's input in three steps
    (:mod:`fmapflow.maps.spectral_match`, intrinsic, for organic near-isometric shapes) when
    every shape is a single-component manifold mesh, ``"rigid"``
    (:mod:`fmapflow.maps.rigid`, similarity alignment, for man-made shapes and polygon soups)
-   otherwise;
+   otherwise; ``"upright"`` (:mod:`fmapflow.maps.upright`: support surfaces aligned,
+   heights warped) is chosen by the user for upright collections of furniture whose
+   parts' proportions differ (stools and bar chairs among chairs);
 2. :func:`prepare_matching` computes the per-shape data once per shape
    (:class:`MatchData`, picklable, so it can be computed by workers and cached);
 3. :func:`match_samples` matches the network's farthest-point samples of every ordered
@@ -44,6 +46,8 @@ from ..log import get_logger
 from . import spectral_match as sm
 from .functional import point_correspondences
 from .rigid import RigidShape, align_pairs, pair_correspondences, rigid_shape
+from .rigid import _match_samples as _match_sample_points
+from .upright import align_upright
 
 __all__ = [
     "MATCHERS",
@@ -57,13 +61,14 @@ __all__ = [
 
 log = get_logger("fmapflow.maps.initial")
 
-#: The matchers, in the order of :func:`choose_matcher`'s fallback.
-MATCHERS = ("rigid", "spectral")
+#: The matchers: :func:`choose_matcher` picks one of the first two; ``"upright"`` is the
+#: user's choice.
+MATCHERS = ("rigid", "spectral", "upright")
 #: Eigenpairs the spectral matcher wants (WKS descriptors over the whole basis).
 SPECTRAL_BASIS_SIZE = 100
 #: Default round-trip threshold per matcher (unit-area distance), chosen by measurement:
 #: see :func:`match_samples`.
-DEFAULT_ROUND_TRIP = {"spectral": 0.05, "rigid": None}
+DEFAULT_ROUND_TRIP = {"spectral": 0.05, "rigid": None, "upright": None}
 
 
 # --------------------------------------------------------------------------------------
@@ -133,12 +138,11 @@ class MatchData:
     Attributes
     ----------
     shape_id : str
-    matcher : {"rigid", "spectral"}
+    matcher : {"rigid", "spectral", "upright"}
     samples : ndarray of int64, shape (m,)
         The network's sample vertices (farthest-point samples).
     rigid : RigidShape or None
-        Data of the rigid matcher (``matcher == "rigid"``); its ``sample_ids`` are
-        ``samples``.
+        Data of the rigid and upright matchers; its ``sample_ids`` are ``samples``.
     spectral : SpectralShape or None
         Data of the spectral matcher (``matcher == "spectral"``).
     n_vertices : int
@@ -192,8 +196,8 @@ def prepare_matching(
     shape : Shape
     samples : array_like of int, shape (m,)
         The network's sample vertices of the shape.
-    matcher : {"rigid", "spectral"}
-        See :func:`choose_matcher`.
+    matcher : {"rigid", "spectral", "upright"}
+        See :func:`choose_matcher`; ``"upright"`` uses the rigid matcher's data.
     basis : Basis, optional
         spectral only: a cotangent eigenbasis of the shape with at least
         :data:`SPECTRAL_BASIS_SIZE` (100) eigenpairs; computed when omitted or smaller
@@ -218,7 +222,7 @@ def prepare_matching(
     s = _check_samples(shape, samples)
     t0 = time.perf_counter()
     rigid = spectral = None
-    if matcher == "rigid":
+    if matcher in ("rigid", "upright"):
         rigid = rigid_shape(shape, sample_ids=s, seed=seed, **options)
     else:
         k_need = max(SPECTRAL_BASIS_SIZE, int(options.get("k_desc", SPECTRAL_BASIS_SIZE)))
@@ -316,9 +320,10 @@ def match_samples(
     return_round_trip : bool
         Also return the round-trip distances (NaN where not computed).
     **options
-        Matcher options: :func:`fmapflow.maps.spectral_match.match_pair` (spectral) or
+        Matcher options: :func:`fmapflow.maps.spectral_match.match_pair` (spectral),
         :func:`fmapflow.maps.rigid.align_pairs` plus ``max_distance`` of
-        :func:`fmapflow.maps.rigid.pair_correspondences` (rigid).
+        :func:`fmapflow.maps.rigid.pair_correspondences` (rigid), or
+        :func:`fmapflow.maps.upright.align_upright` plus ``max_distance`` (upright).
 
     Returns
     -------
@@ -354,6 +359,8 @@ def match_samples(
     t0 = time.perf_counter()
     if matcher == "spectral":
         _match_spectral(data, pairs, out, dist, m, c, round_trip, options)
+    elif matcher == "upright":
+        _match_upright(data, pairs, out, dist, m, c, round_trip, options)
     else:
         _match_rigid(data, pairs, out, dist, m, c, round_trip, options)
     dt = time.perf_counter() - t0
@@ -426,6 +433,39 @@ def _match_rigid(data, pairs, out, dist, m, c, round_trip, options):
                     dst_v = shapes[j].denormalize(shapes[j].vertex_tree.data[img[ok]])
                     d[ok] = np.linalg.norm(back.apply(dst_v) - pts[ok], axis=1)
                     d /= np.sqrt(src.area)
+                    dist[p, cols] = d
+                    img = np.where(d <= round_trip, img, -1)
+            out[p, cols] = img
+
+
+def _match_upright(data, pairs, out, dist, m, c, round_trip, options):
+    options = dict(options)
+    max_distance = options.pop("max_distance", None)
+    options.pop("k", None)
+    shapes = [d.rigid for d in data]
+    cache: dict[tuple[int, int], list] = {}
+
+    def get(i, j):
+        if (i, j) not in cache:
+            try:
+                cache[(i, j)] = align_upright(shapes[i], shapes[j], k=c, **options)
+            except ValueError as exc:
+                raise InputError(str(exc)) from None
+        return cache[(i, j)]
+
+    for p, (i, j) in enumerate(map(tuple, pairs.tolist())):
+        src, dst = shapes[i], shapes[j]
+        for k, al in enumerate(get(i, j)[:c]):
+            img, _ = _match_sample_points(dst, al.apply(src.sample_points), max_distance, False)
+            cols = slice(k * m, k * m + img.size)
+            if round_trip is not None:
+                back = get(j, i)
+                if k < len(back):
+                    ok = img >= 0
+                    d = np.full(img.size, np.inf)
+                    d[ok] = np.linalg.norm(back[k].apply(dst.vertex_tree.data[img[ok]])
+                                           - src.sample_points[ok], axis=1)
+                    d *= src.radius / np.sqrt(data[i].area)  # normalized -> unit-area
                     dist[p, cols] = d
                     img = np.where(d <= round_trip, img, -1)
             out[p, cols] = img

@@ -137,6 +137,9 @@ class RigidShape:
         Their normalized coordinates.
     vertex_tree : scipy.spatial.cKDTree
         Over the normalized coordinates of all vertices.
+    normals : ndarray, shape (m, 3), or None
+        Unit normals of the faces the ``points`` lie on (their sign is arbitrary), for
+        :mod:`fmapflow.maps.upright`; None in data stored by older versions.
     """
 
     id: str
@@ -156,6 +159,7 @@ class RigidShape:
     sample_ids: np.ndarray = field(repr=False)
     sample_points: np.ndarray = field(repr=False)
     vertex_tree: cKDTree = field(repr=False)
+    normals: np.ndarray | None = field(default=None, repr=False)
 
     def normalize(self, points: np.ndarray) -> np.ndarray:
         """Input coordinates ``(..., 3)`` -> normalized frame."""
@@ -260,8 +264,12 @@ def rigid_shape(
     if not radius > 0.0:
         raise ValueError(f"shape {shape.id}: surface has zero extent")
     axes, variances = _principal_axes(cov / radius**2)
-    raw, _, _ = surface_sample(shape, int(n_points), seed=seed)
+    raw, face_ids, _ = surface_sample(shape, int(n_points), seed=seed)
     points = (raw - center) / radius
+    V, F = np.asarray(shape.vertices), np.asarray(shape.faces)[face_ids]
+    normals = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    # sampled faces have positive area (the sample follows the area CDF)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     tree = cKDTree(points)
     index_type = np.int16 if len(points) <= np.iinfo(np.int16).max else np.int32
     q = min(int(n_neighbors), len(points) - 1)
@@ -314,6 +322,7 @@ def rigid_shape(
         sample_ids=sample_ids,
         sample_points=vnorm[sample_ids],
         vertex_tree=cKDTree(vnorm),
+        normals=normals,
     )
 
 
@@ -327,14 +336,19 @@ def rigid_shapes_to_arrays(data: Sequence[RigidShape]) -> dict[str, np.ndarray]:
 
     The k-d trees are not stored: :func:`rigid_shape_from_arrays` rebuilds them (about a
     millisecond each), which is much cheaper than :func:`rigid_shape`'s surface sample and
-    distance transform.
+    distance transform.  The surface normals are in ``"normals"`` when every shape has
+    them (not among :data:`RIGID_ARRAY_NAMES`: stores of older versions lack them).
     """
     data = list(data)
     frame = np.array([np.concatenate([[d.area, d.radius, d.grid_step, d.n_vertices],
                                       d.center, d.axes.ravel(), d.variances, d.grid_lo])
                       for d in data], dtype=np.float64).reshape(len(data), 22)
     cum = lambda sizes: np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)  # noqa: E731
+    extra = {}
+    if data and all(d.normals is not None for d in data):
+        extra["normals"] = np.concatenate([d.normals for d in data]).astype(np.float32)
     return {
+        **extra,
         "frame": frame,
         "grid_dims": np.array([d.grid_dims for d in data], dtype=np.int64).reshape(-1, 3),
         "point_offsets": cum([len(d.points) for d in data]),
@@ -378,6 +392,8 @@ def rigid_shape_from_arrays(
         grid=np.asarray(arrays["grid"][g0:g1]).astype(index_type), grid_lo=lo,
         grid_step=step, grid_dims=np.asarray(arrays["grid_dims"][k], dtype=np.int64),
         sample_ids=sample_ids, sample_points=vnorm[sample_ids], vertex_tree=cKDTree(vnorm),
+        normals=(np.asarray(arrays["normals"][p0:p1], dtype=np.float64)
+                 if "normals" in arrays else None),
     )
 
 

@@ -254,8 +254,9 @@ def run_collection(
         Summary: counts of computed and skipped tasks per stage, failures, timings.
     """
     cfg = config or Config()
-    if cfg.matcher not in ("auto", "rigid", "spectral"):
-        raise InputError(f"unknown matcher {cfg.matcher!r}: use auto, rigid or spectral")
+    if cfg.matcher not in ("auto", "rigid", "spectral", "upright"):
+        raise InputError(f"unknown matcher {cfg.matcher!r}: use auto, rigid, spectral or "
+                         "upright")
     if cfg.latent_graph not in ("knn", "complete"):
         raise InputError(f"unknown latent graph {cfg.latent_graph!r}: use knn or complete")
     if cfg.correspondences:

@@ -329,7 +329,7 @@ def solve_shape_group(
     # tasks need not re-read and re-clean input files.
     reps = _choose(n, _reps_count(cfg), [cfg.seed, 1, group])
     rep_rigid = {}
-    if cfg.matcher == "rigid":
+    if cfg.matcher in ("rigid", "upright"):
         # their rigid matching data too: the inter-latent tasks would otherwise redo it
         # for every edge the group is on (a fifth of an inter-latent task)
         rep_data = ([match_data[p] for p in reps] if match_data is not None else
@@ -417,21 +417,26 @@ class _Level1Cache:
             d = self.store.read(path, *self.NAMES)
             if self.store.has(f"{path}/{self.RIGID[0]}"):  # absent in older stores
                 d.update(self.store.read(path, *self.RIGID))
+                if self.store.has(f"{path}/rep_rigid_normals"):
+                    d.update(self.store.read(path, "rep_rigid_normals"))
             self.nodes[group] = d
         return self.nodes[group]
 
-    def rigid_data(self, group: int, shape: int, mesh, samples) -> MatchData | None:
-        """Stored rigid matching data of a representative, or None if not stored."""
+    def rigid_data(self, group: int, shape: int, mesh, samples,
+                   matcher: str = "rigid") -> MatchData | None:
+        """Stored rigid matching data of a representative, or None if not stored (or,
+        for the upright matcher, stored without normals)."""
         d = self.node(group)
-        if self.RIGID[0] not in d:
+        if self.RIGID[0] not in d or (matcher == "upright" and "rep_rigid_normals" not in d):
             return None
         pos = int(np.flatnonzero(d["members"] == shape)[0])
         k = int(np.flatnonzero(d["reps"] == pos)[0])
-        arrays = {name[len("rep_rigid_"):]: d[name] for name in self.RIGID}
+        arrays = {name[len("rep_rigid_"):]: d[name] for name in (*self.RIGID,
+                  "rep_rigid_normals") if name in d}
         rigid = rigid_shape_from_arrays(arrays, k, mesh.vertices, shape_id=mesh.id)
         if not np.array_equal(rigid.sample_ids, samples):
             return None
-        return MatchData(shape_id=mesh.id, matcher="rigid", samples=rigid.sample_ids,
+        return MatchData(shape_id=mesh.id, matcher=matcher, samples=rigid.sample_ids,
                          rigid=rigid, spectral=None, n_vertices=mesh.n_vertices,
                          area=float(mesh.area))
 
@@ -560,7 +565,8 @@ def interlatent_task(
         """(basis, samples, matching data) of representative shape s."""
         if s not in cache:
             shape, b, smp = groups.representative(g_of[s], s)
-            md = groups.rigid_data(g_of[s], s, shape, smp) if cfg.matcher == "rigid" else None
+            md = (groups.rigid_data(g_of[s], s, shape, smp, cfg.matcher)
+                  if cfg.matcher in ("rigid", "upright") else None)
             if md is None:
                 big = None
                 if cfg.matcher == "spectral":

@@ -1,0 +1,378 @@
+"""Initial maps for upright man-made shapes: support surfaces aligned, heights warped.
+
+A similarity transform cannot map a stool onto a chair, nor a bar chair onto a dining
+chair: the proportions of their parts differ (a bar chair's legs are two thirds of its
+height, a dining chair's less than half), so the best similarity puts the stool's seat on
+the chair's back (measured on COSEG: the samples' part labels agree for 0.33-0.57 of the
+stools' and bar chairs' rigid maps, against 0.78-0.89 for the other chairs).  For a
+collection that is *upright* (a known up axis, as in repositories of furniture) a richer
+transform fixes this:
+
+* horizontally, a similarity in the plane orthogonal to ``up`` (rotation about ``up``,
+  uniform scale, translation);
+* vertically, a monotone piecewise-linear warp of the height (``n_knots`` pieces, every
+  slope at least ``min_slope``; a smoothness term ties neighbouring slopes), which can
+  shorten the legs and lengthen the back.
+
+Fitting is an ICP on the shapes' surface samples (:class:`fmapflow.maps.rigid.RigidShape`,
+normalized frames) with *normals*: nearest points are matched both ways, pairs whose
+unsigned normals differ by more than ``arccos(min_cos)`` are rejected (the usual
+normal-compatibility test of ICP variants, Rusinkiewicz & Levoy 2001), the worst ``trim``
+of each direction is dropped, then the horizontal similarity (closed form) and the warp (a
+small bounded least-squares problem, :func:`scipy.optimize.lsq_linear`) are refitted.  The
+residual adds a normal term, ``sqrt(d^2 + (normal_weight * sin(angle))^2)``, so that a
+seat resting on a back (perpendicular normals) scores worse than a seat on a seat.
+
+ICP is local; the starts are what find the right parts.  A *support surface* is a height
+where much of the surface faces up (seat, table top, shelf): :func:`support_heights`
+finds the ``n_support`` largest ones per shape, and every (source, target) pair of them
+is a start (the warp sends the floor to the floor and one support height onto the
+other), as is the plain start (floor to floor, top to top).  The start pairing the two
+largest supports is preferred unless another start's residual is smaller by more than
+``margin``: on COSEG the preferred start's maps were right more often than the lowest
+residual's (0.82 against 0.79 label agreement for the stools and bar chairs).
+
+Cost: about 30 ms per start with the defaults (k-d tree look-ups of 512 points), 5 starts
+per pair: ~0.15 s per ordered pair, some 20x the rigid matcher.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import lsq_linear
+from scipy.spatial import cKDTree
+
+from .rigid import RigidShape
+
+__all__ = [
+    "HeightWarp",
+    "UprightAlignment",
+    "support_heights",
+    "fit_upright",
+    "align_upright",
+]
+
+
+@dataclass(frozen=True)
+class HeightWarp:
+    """A monotone piecewise-linear map of heights, extended linearly beyond its knots.
+
+    Attributes
+    ----------
+    knots : ndarray, shape (k + 1,)
+        Increasing source heights.
+    values : ndarray, shape (k + 1,)
+        Their target heights (non-decreasing).
+    """
+
+    knots: np.ndarray
+    values: np.ndarray
+
+    @property
+    def slopes(self) -> np.ndarray:
+        """``(k,)`` slopes of the pieces."""
+        return np.diff(self.values) / np.diff(self.knots)
+
+    def __call__(self, y: np.ndarray) -> np.ndarray:
+        y = np.asarray(y, dtype=float)
+        s = self.slopes
+        out = np.interp(y, self.knots, self.values)
+        lo, hi = y < self.knots[0], y > self.knots[-1]
+        out[lo] = self.values[0] + s[0] * (y[lo] - self.knots[0])
+        out[hi] = self.values[-1] + s[-1] * (y[hi] - self.knots[-1])
+        return out
+
+    def slope_at(self, y: np.ndarray) -> np.ndarray:
+        """Slope of the piece holding every height ``y``."""
+        k = np.searchsorted(self.knots, np.asarray(y, dtype=float), side="right") - 1
+        return self.slopes[np.clip(k, 0, len(self.knots) - 2)]
+
+
+@dataclass(frozen=True)
+class UprightAlignment:
+    """Horizontal similarity x vertical warp between two normalized frames.
+
+    ``x -> y``: ``y[h] = scale * rotation @ x[h] + translation`` on the two horizontal
+    axes ``h`` and ``y[up] = warp(x[up])``.
+
+    Attributes
+    ----------
+    up : int
+        Index of the up axis (0, 1 or 2).
+    rotation : ndarray, shape (2, 2)
+        Proper rotation about ``up`` (acting on the horizontal axes in increasing order).
+    scale : float
+    translation : ndarray, shape (2,)
+    warp : HeightWarp
+    residual : float
+        Symmetric trimmed RMS of the normal-weighted nearest-point distances, target RMS
+        radii (lower is better).
+    start : str
+        The start it came from: ``"support:a/b"`` (source support ``a`` onto target
+        support ``b``, 0 = largest) or ``"ends"``; with ``"@<degrees>"`` for a turned start.
+    """
+
+    up: int
+    rotation: np.ndarray
+    scale: float
+    translation: np.ndarray
+    warp: HeightWarp
+    residual: float
+    start: str
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Source points ``(n, 3)`` (source normalized frame) -> target normalized frame."""
+        x = np.asarray(points, dtype=float)
+        h = _horizontal(self.up)
+        y = np.empty_like(x)
+        y[:, h] = self.scale * x[:, h] @ self.rotation.T + self.translation
+        y[:, self.up] = self.warp(x[:, self.up])
+        return y
+
+    def apply_normals(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """Unit normals at ``points`` carried by the map (inverse transpose of its Jacobian)."""
+        h = _horizontal(self.up)
+        m = np.empty_like(np.asarray(normals, dtype=float))
+        m[:, h] = normals[:, h] @ self.rotation.T / self.scale
+        m[:, self.up] = normals[:, self.up] / self.warp.slope_at(points[:, self.up])
+        return m / np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-300)
+
+
+def _horizontal(up: int) -> list[int]:
+    return [a for a in range(3) if a != up]
+
+
+def support_heights(
+    points: np.ndarray, normals: np.ndarray, *, up: int = 1, count: int = 2,
+    bins: int = 32, min_cos: float = 0.8,
+) -> np.ndarray:
+    """Heights of the largest up-facing surface concentrations, largest first.
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (n, 3)
+        Area-weighted surface samples and their unit (unsigned) normals.
+    up : int
+    count : int
+        At most this many heights; peaks closer than two bins to a larger one are skipped.
+    bins : int
+        Histogram bins over the height range.
+    min_cos : float
+        A sample faces up (or down) when ``|normal[up]| >= min_cos``.
+
+    Returns
+    -------
+    ndarray, shape (<= count,)
+    """
+    y = np.asarray(points, dtype=float)[:, up]
+    facing = np.abs(np.asarray(normals, dtype=float)[:, up]) >= min_cos
+    lo, hi = float(y.min()), float(y.max())
+    if not hi > lo or not facing.any():
+        return np.empty(0)
+    hist, edges = np.histogram(y[facing], bins=bins, range=(lo, hi))
+    hist = np.convolve(hist.astype(float), [1.0, 2.0, 1.0], mode="same")
+    out = []
+    for _ in range(int(count)):
+        k = int(np.argmax(hist))
+        if hist[k] <= 0:
+            break
+        out.append(0.5 * (edges[k] + edges[k + 1]))
+        hist[max(0, k - 2) : k + 3] = 0.0
+    return np.asarray(out)
+
+
+def _start_warp(lo, hi, ys, yt, lo_t, hi_t, n_knots) -> HeightWarp:
+    knots = np.linspace(lo, hi, n_knots + 1)
+    if ys is None:  # ends: floor onto floor, top onto top
+        return HeightWarp(knots, lo_t + (knots - lo) * (hi_t - lo_t) / (hi - lo))
+    slope = (yt - lo_t) / max(ys - lo, 1e-9 * (hi - lo))
+    return HeightWarp(knots, lo_t + (knots - lo) * slope)
+
+
+def _fit_horizontal(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    """2-D similarity ``b ~ s R a + t`` (proper rotation, symmetric scale estimate)."""
+    ma, mb = a.mean(axis=0), b.mean(axis=0)
+    A, B = a - ma, b - mb
+    U, _, Vt = np.linalg.svd(B.T @ A)
+    if np.linalg.det(U @ Vt) < 0:
+        U[:, 1] *= -1.0
+    R = U @ Vt
+    s = float(np.sqrt(np.sum(B * B) / max(np.sum(A * A), 1e-300)))
+    return R, s, mb - s * R @ ma
+
+
+def _fit_warp(ya, yb, knots, *, min_slope, smoothness) -> HeightWarp:
+    """Least-squares monotone warp ``yb ~ w(ya)`` (bounded slopes, smooth)."""
+    d = np.diff(knots)
+    k = len(d)
+    # w(y) = c + sum_q slope_q * clip(y - knot_q, 0, d_q): slopes are the unknowns
+    Z = np.clip(ya[:, None] - knots[None, :-1], 0.0, d[None, :])
+    Z[:, 0] += np.minimum(ya - knots[0], 0.0)  # linear below the first knot
+    Z[:, -1] += np.maximum(ya - knots[-1], 0.0)  # and above the last
+    A = np.hstack([np.ones((len(ya), 1)), Z])
+    # smoothness rows: neighbouring slopes alike, scaled with the data size
+    w = smoothness * np.sqrt(len(ya)) * float(np.mean(d))
+    S = np.zeros((k - 1, k + 1))
+    idx = np.arange(k - 1)
+    S[idx, 1 + idx], S[idx, 2 + idx] = w, -w
+    res = lsq_linear(np.vstack([A, S]), np.concatenate([yb, np.zeros(k - 1)]),
+                     bounds=(np.r_[-np.inf, np.full(k, min_slope)], np.inf), method="bvls")
+    c, slopes = res.x[0], res.x[1:]
+    return HeightWarp(knots, c + np.concatenate([[0.0], np.cumsum(slopes * d)]))
+
+
+def fit_upright(
+    src_points: np.ndarray, src_normals: np.ndarray, dst_points: np.ndarray,
+    dst_normals: np.ndarray, start: UprightAlignment, *, iterations: int = 20,
+    trim: float = 0.3, normal_weight: float = 0.2, min_cos: float = 0.5,
+    min_slope: float = 0.05, smoothness: float = 0.1, tol: float = 1e-4,
+) -> UprightAlignment:
+    """ICP of an :class:`UprightAlignment` from ``start`` (see the module docstring).
+
+    Parameters
+    ----------
+    src_points, src_normals : ndarray, shape (n, 3)
+        Source surface samples (normalized frame) and unit normals (sign ignored).
+    dst_points, dst_normals : ndarray, shape (n', 3)
+        The same for the target.
+    start : UprightAlignment
+        Initial transform; its warp's knots are kept.
+    iterations : int
+    trim : float
+        Fraction of the worst pairs dropped per direction, in ``[0, 1)``.
+    normal_weight : float
+        Weight of the normal term of the distances (target RMS radii).
+    min_cos : float
+        Pairs with ``|n_src . n_dst| < min_cos`` are not fitted.
+    min_slope, smoothness : float
+        Lower bound of the warp's slopes; weight tying neighbouring slopes.
+    tol : float
+        Stop once the transform moves less than this.
+
+    Returns
+    -------
+    UprightAlignment
+    """
+    up, h = start.up, _horizontal(start.up)
+    X, NX = np.asarray(src_points, float), np.asarray(src_normals, float)
+    Y, NY = np.asarray(dst_points, float), np.asarray(dst_normals, float)
+    tree_y = cKDTree(Y)
+    keep_f = max(1, int(round((1.0 - trim) * len(X))))
+    keep_b = max(1, int(round((1.0 - trim) * len(Y))))
+    cur = start
+    residual = np.inf
+    for it in range(iterations + 1):
+        Z = cur.apply(X)
+        NZ = cur.apply_normals(X, NX)
+        df, jf = tree_y.query(Z)
+        cf = np.abs(np.einsum("ni,ni->n", NZ, NY[jf]))
+        db, jb = cKDTree(Z).query(Y)
+        cb = np.abs(np.einsum("ni,ni->n", NY, NZ[jb]))
+        ff = np.sqrt(df**2 + normal_weight**2 * (1.0 - np.minimum(cf, 1.0) ** 2))
+        fb = np.sqrt(db**2 + normal_weight**2 * (1.0 - np.minimum(cb, 1.0) ** 2))
+        tf, tb = np.partition(ff, keep_f - 1)[keep_f - 1], np.partition(fb, keep_b - 1)[keep_b - 1]
+        residual = 0.5 * (np.sqrt(np.mean(np.sort(ff)[:keep_f] ** 2))
+                          + np.sqrt(np.mean(np.sort(fb)[:keep_b] ** 2)))
+        cur = UprightAlignment(up, cur.rotation, cur.scale, cur.translation, cur.warp,
+                               float(residual), cur.start)
+        if it == iterations:
+            break
+        wf, wb = (ff <= tf) & (cf >= min_cos), (fb <= tb) & (cb >= min_cos)
+        a = np.concatenate([X[wf], X[jb[wb]]])
+        b = np.concatenate([Y[jf[wf]], Y[wb]])
+        if len(a) < 3 * len(cur.warp.knots):
+            break  # too few compatible pairs to fit: keep the current transform
+        R, s, t = _fit_horizontal(a[:, h], b[:, h])
+        warp = _fit_warp(a[:, up], b[:, up], cur.warp.knots, min_slope=min_slope,
+                         smoothness=smoothness)
+        change = (np.abs(R - cur.rotation).max() + abs(s / cur.scale - 1.0)
+                  + np.abs(t - cur.translation).max()
+                  + np.abs(warp.values - cur.warp.values).max())
+        cur = UprightAlignment(up, R, s, t, warp, float(residual), cur.start)
+        if change < tol:
+            break
+    return cur
+
+
+def _rotation2(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+
+
+def align_upright(
+    src: RigidShape, dst: RigidShape, *, up: int = 1, k: int = 1, n_knots: int = 8,
+    n_support: int = 2, n_points: int = 512, turns: int = 1, margin: float = 0.2,
+    **options,
+) -> list[UprightAlignment]:
+    """Upright alignments of ``src`` onto ``dst`` (normalized frames), preferred first.
+
+    Parameters
+    ----------
+    src, dst : RigidShape
+        With surface normals (:func:`fmapflow.maps.rigid.rigid_shape` computes them).
+    up : int
+        The collection's up axis (1 = +Y, the convention of most repositories).
+    k : int
+        Alignments returned (from different starts).
+    n_knots : int
+        Pieces of the height warp.
+    n_support : int
+        Support heights per shape that make starts (:func:`support_heights`).
+    n_points : int
+        Surface samples per shape used (prefixes of the i.i.d. samples).
+    turns : int
+        Horizontal start rotations: ``turns`` equal turns about ``up`` (1 = the shapes face
+        one way, as repositories usually do; 4 = quarter turns).
+    margin : float
+        The preferred start (largest supports paired, unturned) wins unless another's
+        residual is below ``1 / (1 + margin)`` of its own.
+    **options
+        Options of :func:`fit_upright`.
+
+    Returns
+    -------
+    list of UprightAlignment
+        ``k`` of them (fewer if there are fewer starts), best first.
+
+    Raises
+    ------
+    ValueError
+        If a shape has no normals (stored by an older version: recompute it).
+    """
+    if src.normals is None or dst.normals is None:
+        raise ValueError(f"shape {src.id if src.normals is None else dst.id}: rigid data "
+                         "without surface normals (made by an older fmapflow); recompute "
+                         "it with rigid_shape")
+    if up not in (0, 1, 2):
+        raise ValueError(f"up must be 0, 1 or 2, got {up}")
+    n = min(int(n_points), len(src.points), len(dst.points))
+    X, NX = src.points[:n], src.normals[:n]
+    Y, NY = dst.points[:n], dst.normals[:n]
+    h = _horizontal(up)
+    lo, hi = float(X[:, up].min()), float(X[:, up].max())
+    lo_t, hi_t = float(Y[:, up].min()), float(Y[:, up].max())
+    sup_s = support_heights(X, NX, up=up, count=n_support)
+    sup_t = support_heights(Y, NY, up=up, count=n_support)
+    starts = [(f"support:{a}/{b}", ys, yt) for a, ys in enumerate(sup_s)
+              for b, yt in enumerate(sup_t)]
+    starts.append(("ends", None, None))
+    ext_s = np.ptp(X[:, h], axis=0).mean()
+    s0 = float(np.ptp(Y[:, h], axis=0).mean() / max(ext_s, 1e-12))
+    cs, ct = X[:, h].mean(axis=0), Y[:, h].mean(axis=0)
+    results = []
+    for turn in range(max(int(turns), 1)):
+        deg = 360.0 * turn / max(int(turns), 1)
+        R0 = _rotation2(deg)
+        for label, ys, yt in starts:
+            warp = _start_warp(lo, hi, ys, yt, lo_t, hi_t, int(n_knots))
+            init = UprightAlignment(up, R0, s0, ct - s0 * R0 @ cs, warp, np.inf,
+                                    label + (f"@{deg:g}" if turn else ""))
+            results.append(fit_upright(X, NX, Y, NY, init, **options))
+    best = min(r.residual for r in results)
+    preferred = results[0]
+    order = sorted(range(len(results)), key=lambda q: results[q].residual)
+    if preferred.residual <= (1.0 + margin) * best:
+        order = [0] + [q for q in order if q != 0]
+    return [results[q] for q in order[: max(int(k), 1)]]
