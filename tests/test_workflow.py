@@ -393,3 +393,36 @@ def test_embedded_cluster_is_loopback_and_without_dashboard_takes_no_fixed_port(
                 info = c.scheduler_info()
                 assert all(w.startswith("tcp://127.0.0.1:") for w in info["workers"])
     assert not [w for w in caught if "already in use" in str(w.message)]
+
+
+def test_upright_matcher_runs_two_levels(client, chairs, tmp_path):
+    """``matcher="upright"``: the level-1 groups store their representatives' normals with
+    the rigid data, and the hierarchy's maps are as good as the rigid matcher's."""
+    from fmapflow.geometry import load_shape
+    from fmapflow.synth.chairs import true_correspondence
+    from fmapflow.synth.collection import load_truth
+
+    store = tmp_path / "upright.zarr"
+    summary = run_collection(chairs / "shapes", store, config=replace(CFG, matcher="upright"),
+                             client=client)
+    assert summary["finished"] and not summary["set_aside"]
+    st = RunStore(store)
+    assert st.meta["config"]["matcher"] == "upright"
+    assert st.has("levels/1/0/rep_rigid_normals")
+    normals = st.read("levels/1/0", "rep_rigid_normals")["rep_rigid_normals"]
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
+    ids = st.meta["shapes"]["ids"]
+    rng = np.random.default_rng(7)
+    hits = []
+    for _ in range(12):
+        a, b = (ids[k] for k in rng.choice(len(ids), 2, replace=False))
+        mesh = load_shape(chairs / "shapes" / f"{b}.obj")
+        verts = rng.choice(load_shape(chairs / "shapes" / f"{a}.obj").n_vertices, 80,
+                           replace=False)
+        true = true_correspondence(load_truth(chairs / "truth" / f"{a}.npz"),
+                                   load_truth(chairs / "truth" / f"{b}.npz"), vertices=verts)
+        ok = true >= 0
+        img = transfer_vertices(store, a, b, verts[ok])
+        err = np.linalg.norm(mesh.vertices[img] - mesh.vertices[true[ok]], axis=1)
+        hits.append(err / np.sqrt(mesh.area) <= 0.10)
+    assert float(np.mean(np.concatenate(hits))) > 0.6

@@ -228,6 +228,7 @@ def fit_upright(
     dst_normals: np.ndarray, start: UprightAlignment, *, iterations: int = 20,
     trim: float = 0.3, normal_weight: float = 0.2, min_cos: float = 0.5,
     min_slope: float = 0.05, smoothness: float = 0.1, tol: float = 1e-4,
+    rtol: float = 1e-3,
 ) -> UprightAlignment:
     """ICP of an :class:`UprightAlignment` from ``start`` (see the module docstring).
 
@@ -249,7 +250,9 @@ def fit_upright(
     min_slope, smoothness : float
         Lower bound of the warp's slopes; weight tying neighbouring slopes.
     tol : float
-        Stop once the transform moves less than this.
+        Stop once the transform moves less than this ...
+    rtol : float
+        ... or the residual changes by less than this fraction of itself.
 
     Returns
     -------
@@ -262,7 +265,7 @@ def fit_upright(
     keep_f = max(1, int(round((1.0 - trim) * len(X))))
     keep_b = max(1, int(round((1.0 - trim) * len(Y))))
     cur = start
-    residual = np.inf
+    residual = previous = np.inf
     for it in range(iterations + 1):
         Z = cur.apply(X)
         NZ = cur.apply_normals(X, NX)
@@ -277,8 +280,9 @@ def fit_upright(
                           + np.sqrt(np.mean(np.sort(fb)[:keep_b] ** 2)))
         cur = UprightAlignment(up, cur.rotation, cur.scale, cur.translation, cur.warp,
                                float(residual), cur.start)
-        if it == iterations:
+        if it == iterations or abs(previous - residual) < rtol * residual:
             break
+        previous = residual
         wf, wb = (ff <= tf) & (cf >= min_cos), (fb <= tb) & (cb >= min_cos)
         a = np.concatenate([X[wf], X[jb[wb]]])
         b = np.concatenate([Y[jf[wf]], Y[wb]])
@@ -303,10 +307,14 @@ def _rotation2(deg: float) -> np.ndarray:
 
 def align_upright(
     src: RigidShape, dst: RigidShape, *, up: int = 1, k: int = 1, n_knots: int = 8,
-    n_support: int = 2, n_points: int = 512, turns: int = 1, margin: float = 0.2,
-    **options,
+    n_support: int = 2, n_points: int = 512, iterations: int = 20, coarse_points: int = 256,
+    coarse_iterations: int = 8, turns: int = 1, margin: float = 0.2, **options,
 ) -> list[UprightAlignment]:
     """Upright alignments of ``src`` onto ``dst`` (normalized frames), preferred first.
+
+    Every start runs a short *coarse* ICP on ``coarse_points`` samples; the preferred start
+    and the best coarse ones (``max(k, 2)`` in all) continue with the *fine* ICP on
+    ``n_points`` samples.
 
     Parameters
     ----------
@@ -320,8 +328,11 @@ def align_upright(
         Pieces of the height warp.
     n_support : int
         Support heights per shape that make starts (:func:`support_heights`).
-    n_points : int
-        Surface samples per shape used (prefixes of the i.i.d. samples).
+    n_points, iterations : int
+        Surface samples per shape (prefixes of the i.i.d. samples) and ICP iterations of
+        the fine stage.
+    coarse_points, coarse_iterations : int
+        The same for the coarse stage (0 iterations: no coarse stage, every start fine).
     turns : int
         Horizontal start rotations: ``turns`` equal turns about ``up`` (1 = the shapes face
         one way, as repositories usually do; 4 = quarter turns).
@@ -334,7 +345,8 @@ def align_upright(
     Returns
     -------
     list of UprightAlignment
-        ``k`` of them (fewer if there are fewer starts), best first.
+        ``k`` of them (fewer if there are fewer starts), best first; the ones beyond the
+        fine stage's have coarse fits only.
 
     Raises
     ------
@@ -361,18 +373,32 @@ def align_upright(
     ext_s = np.ptp(X[:, h], axis=0).mean()
     s0 = float(np.ptp(Y[:, h], axis=0).mean() / max(ext_s, 1e-12))
     cs, ct = X[:, h].mean(axis=0), Y[:, h].mean(axis=0)
-    results = []
+    inits = []
     for turn in range(max(int(turns), 1)):
         deg = 360.0 * turn / max(int(turns), 1)
         R0 = _rotation2(deg)
         for label, ys, yt in starts:
             warp = _start_warp(lo, hi, ys, yt, lo_t, hi_t, int(n_knots))
-            init = UprightAlignment(up, R0, s0, ct - s0 * R0 @ cs, warp, np.inf,
-                                    label + (f"@{deg:g}" if turn else ""))
-            results.append(fit_upright(X, NX, Y, NY, init, **options))
-    best = min(r.residual for r in results)
-    preferred = results[0]
-    order = sorted(range(len(results)), key=lambda q: results[q].residual)
-    if preferred.residual <= (1.0 + margin) * best:
-        order = [0] + [q for q in order if q != 0]
-    return [results[q] for q in order[: max(int(k), 1)]]
+            inits.append(UprightAlignment(up, R0, s0, ct - s0 * R0 @ cs, warp, np.inf,
+                                          label + (f"@{deg:g}" if turn else "")))
+
+    def ranked(results, pref):
+        # by residual; the preferred start first unless clearly beaten
+        order = sorted(range(len(results)), key=lambda q: results[q].residual)
+        if pref is not None and (results[pref].residual
+                                 <= (1.0 + margin) * results[order[0]].residual):
+            order = [pref] + [q for q in order if q != pref]
+        return order
+
+    n_fine = len(inits)
+    if coarse_iterations > 0 and len(inits) > max(int(k), 2):
+        nc = min(int(coarse_points), n)
+        inits = [fit_upright(X[:nc], NX[:nc], Y[:nc], NY[:nc], a,
+                             iterations=int(coarse_iterations), **options) for a in inits]
+        n_fine = max(int(k), 2)
+    order = ranked(inits, 0)
+    fine = [fit_upright(X, NX, Y, NY, inits[q], iterations=int(iterations), **options)
+            for q in order[:n_fine]]
+    pref = order.index(0) if 0 in order[:n_fine] else None
+    results = [fine[q] for q in ranked(fine, pref)] + [inits[q] for q in order[n_fine:]]
+    return results[: max(int(k), 1)]
