@@ -21,10 +21,12 @@ Figures:
   area-weighted mean height (+Y) of their faces; shapes whose ranking differs from the
   majority's are listed (``gt_convention``), and the accuracy is given both on the labels
   as distributed and with those shapes' labels mapped onto the majority convention by
-  the ranking (``accuracy_gt_harmonized``).  Networks with the automatic matcher (spectral:
-  these are manifold meshes) and with ``--matcher rigid`` (man-made shapes).
+  the ranking (``accuracy_gt_harmonized``).  Networks with ``--matcher upright`` (support
+  surfaces aligned, heights warped), ``--matcher rigid`` (similarity alignment) and the
+  automatic matcher (spectral: these are manifold meshes), see ``--matchers``.
 * ``generated_chairs``: ``--gen-count`` chairs of ``fmapflow generate`` (seed ``--gen-seed``),
-  accuracy against the generator's part labels (7 kinds of parts).
+  accuracy against the generator's part labels (7 kinds of parts); networks with the
+  matchers of ``--gen-matchers`` (rigid and upright).
 * ``shrec07`` (``DATA/shrec07``, classes of ``--shrec-classes``): the Rand index of our
   labels against each human segmentation of the Princeton benchmark (Chen et al. 2009),
   area-weighted over face pairs, averaged over the segmentations and shapes; reported as
@@ -235,33 +237,39 @@ def bench_coseg_chairs(data: Path, work: Path, *, matchers, build, options) -> d
     return out
 
 
-def bench_generated(work: Path, *, count, seed, build, options) -> dict:
+def bench_generated(work: Path, *, count, seed, matchers, build, options) -> dict:
     from fmapflow.synth.collection import write_collection
 
     coll = work / f"gen_chairs_{count}_s{seed}"
     t0 = time.perf_counter()
     write_collection(coll, family="chairs", count=count, seed=seed)
     t_gen = time.perf_counter() - t0
-    store = work / f"gen_chairs_{count}_s{seed}.zarr"
-    print(f"generated chairs ({count}, seed {seed})", flush=True)
-    net_t = build_network(coll / "shapes", store, extra=[], build=build)
-    net, ids, inputs, t_in = load_inputs(store)
-    truth = [_clean(read_seg(coll / "labels" / f"{sid}.seg"), inp)
-             for sid, inp in zip(ids, inputs, strict=True)]
-    areas = [d["areas"] for d in inputs]
-    entry = {"n_shapes": len(ids), "seed": seed, "seconds_generate": round(t_gen, 2),
-             "network": net_t, "latent_dim": int(net.Y.shape[1]),
-             "seconds_inputs": round(t_in, 2),
-             "true_labels": sorted(int(v) for v in np.unique(np.concatenate(truth)))}
-    for method in METHODS:
-        res, sec = segment(net, inputs, method, **options)
-        m = _method_summary(res, sec)
-        m.update(accuracy_report(res.labels, truth, areas, ids))
-        entry[method] = m
-        print(f"  {method:9s} parts {res.n_parts}: accuracy {m['accuracy']:.3f} "
-              f"(per-shape matching {m['accuracy_per_shape_matching']:.3f})  {sec:.1f} s",
-              flush=True)
-    return entry
+    out = {"n_shapes": count, "seed": seed, "seconds_generate": round(t_gen, 2),
+           "networks": {}}
+    for matcher in matchers:
+        # the rigid store keeps its old name (auto resolves to rigid on these soups)
+        suffix = "" if matcher in ("auto", "rigid") else f"_{matcher}"
+        store = work / f"gen_chairs_{count}_s{seed}{suffix}.zarr"
+        extra = [] if matcher == "auto" else ["--matcher", matcher]
+        print(f"generated chairs ({count}, seed {seed}), matcher {matcher}", flush=True)
+        net_t = build_network(coll / "shapes", store, extra=extra, build=build)
+        net, ids, inputs, t_in = load_inputs(store)
+        truth = [_clean(read_seg(coll / "labels" / f"{sid}.seg"), inp)
+                 for sid, inp in zip(ids, inputs, strict=True)]
+        areas = [d["areas"] for d in inputs]
+        entry = {"n_shapes": len(ids), "network": net_t, "latent_dim": int(net.Y.shape[1]),
+                 "seconds_inputs": round(t_in, 2),
+                 "true_labels": sorted(int(v) for v in np.unique(np.concatenate(truth)))}
+        for method in METHODS:
+            res, sec = segment(net, inputs, method, **options)
+            m = _method_summary(res, sec)
+            m.update(accuracy_report(res.labels, truth, areas, ids))
+            entry[method] = m
+            print(f"  {method:9s} parts {res.n_parts}: accuracy {m['accuracy']:.3f} "
+                  f"(per-shape matching {m['accuracy_per_shape_matching']:.3f})  {sec:.1f} s",
+                  flush=True)
+        out["networks"][matcher] = entry
+    return out
 
 
 def bench_shrec(data: Path, work: Path, *, classes, build, options) -> dict:
@@ -318,6 +326,9 @@ def main(argv=None) -> int:
                    choices=["auto", "rigid", "spectral", "upright"],
                    help="matchers of the coseg_chairs networks (default upright, rigid and "
                    "auto)")
+    p.add_argument("--gen-matchers", nargs="+", default=["rigid", "upright"],
+                   choices=["auto", "rigid", "spectral", "upright"],
+                   help="matchers of the generated chairs' networks (default rigid, upright)")
     p.add_argument("--gen-count", type=int, default=24)
     p.add_argument("--gen-seed", type=int, default=0)
     p.add_argument("--shrec-classes", nargs="+",
@@ -360,7 +371,8 @@ def main(argv=None) -> int:
                                                  build=build, options=options)
     if "generated" not in args.skip:
         doc["generated_chairs"] = bench_generated(args.work, count=args.gen_count,
-                                                  seed=args.gen_seed, build=build,
+                                                  seed=args.gen_seed,
+                                                  matchers=args.gen_matchers, build=build,
                                                   options=options)
     if "shrec07" not in args.skip:
         doc["shrec07"] = bench_shrec(args.data, args.work, classes=args.shrec_classes,

@@ -19,7 +19,11 @@ from fmapflow.maps.rigid import (
 from fmapflow.maps.upright import (
     HeightWarp,
     _fit_warp,
+    _solve_warps,
+    _warp_eval,
+    _warp_inverse,
     align_upright,
+    align_upright_pairs,
     support_heights,
 )
 from fmapflow.synth.chairs import LABEL, generate_shape
@@ -184,3 +188,65 @@ def test_upright_matcher_round_trip_candidates_and_errors(chair_and_bar_chair):
         match_samples(_data([old, dst], "upright"), np.array([[0, 1]]))
     with pytest.raises(ValueError, match="up must be"):
         align_upright(src, dst, up=3)
+
+
+# ------------------------------------------------------------------------------------------
+# the batched fast path against the reference
+# ------------------------------------------------------------------------------------------
+
+
+def test_batched_warp_evaluation_and_inverse_agree_with_height_warp():
+    rng = np.random.default_rng(2)
+    B, k = 5, 8
+    lo, step = rng.uniform(-1, 0, B), rng.uniform(0.1, 0.3, B)
+    slopes = rng.uniform(0.05, 2.0, (B, k))
+    values = rng.normal(size=(B, 1)) + np.concatenate(
+        [np.zeros((B, 1)), np.cumsum(slopes * step[:, None], axis=1)], axis=1)
+    y = rng.uniform(-2.0, 2.0, (B, 300))  # inside and beyond the knots
+    got, sl = _warp_eval(y, lo, step, values, slopes)
+    for b in range(B):
+        w = HeightWarp(lo[b] + step[b] * np.arange(k + 1), values[b])
+        np.testing.assert_allclose(got[b], w(y[b]), atol=1e-12)
+        np.testing.assert_allclose(sl[b], w.slope_at(y[b]), atol=1e-12)
+    np.testing.assert_allclose(_warp_inverse(got, lo, step, values, slopes), y, atol=1e-9)
+
+
+def test_batched_warp_solver_matches_lsq_linear():
+    """The closed form + Cholesky-NNLS solver against scipy's bounded least squares
+    (_fit_warp), on weighted problems with inactive and active slope bounds."""
+    rng = np.random.default_rng(3)
+    B, m, k = 6, 400, 8
+    lo, step = np.zeros(B), np.full(B, 1.0 / k)
+    ya = rng.uniform(-0.1, 1.1, (B, m))
+    yb = np.stack([_bar_warp(ya[0]), 1.0 - ya[1],  # a fold: bounds active
+                   np.where(ya[2] < 0.5, 0.0, ya[2]),  # a flat piece: bounds active
+                   *(rng.normal(size=(1, m)) * 0.01 + 2.0 * ya[3:] + 1.0)])
+    w = (rng.random((B, m)) < 0.7).astype(float)
+    for smoothness in (0.0, 0.1):
+        values, slopes = _solve_warps(ya, yb, w, lo, step, k, min_slope=0.05,
+                                      smoothness=smoothness)
+        assert np.all(slopes >= 0.05 - 1e-9)
+        for b in range(B):
+            sel = w[b] > 0
+            ref = _fit_warp(ya[b, sel], yb[b, sel], np.linspace(0.0, 1.0, k + 1),
+                            min_slope=0.05, smoothness=smoothness)
+            np.testing.assert_allclose(values[b], ref.values, atol=1e-6, err_msg=str(b))
+
+
+def test_batched_alignment_agrees_with_the_reference(chair_and_bar_chair):
+    g, v, w, src, dst = chair_and_bar_chair
+    true = dst.normalize(w[src.sample_ids])
+    ref = align_upright(src, dst)[0]
+    fast = align_upright_pairs([src, dst], np.array([[0, 1], [1, 0]]), k=2)
+    assert len(fast) == 2 and len(fast[0]) == 2
+    err_ref = np.linalg.norm(ref.apply(src.sample_points) - true, axis=1)
+    err_fast = np.linalg.norm(fast[0][0].apply(src.sample_points) - true, axis=1)
+    # the same start wins, and the grid look-ups cost little accuracy
+    assert fast[0][0].start == ref.start
+    assert np.median(err_fast) < 0.05 and np.median(err_fast) < np.median(err_ref) + 0.02
+    assert fast[0][0].residual <= fast[0][1].residual * 1.2 + 1e-12
+    # the reverse pair undoes the warp: round trips come back
+    back = fast[1][0].apply(fast[0][0].apply(src.sample_points))
+    assert np.median(np.linalg.norm(back - src.sample_points, axis=1)) < 0.05
+    with pytest.raises(ValueError, match="mode"):
+        align_upright_pairs([src, dst], np.array([[0, 1]]), mode="exact")

@@ -47,7 +47,7 @@ from . import spectral_match as sm
 from .functional import point_correspondences
 from .rigid import RigidShape, align_pairs, pair_correspondences, rigid_shape
 from .rigid import _match_samples as _match_sample_points
-from .upright import align_upright
+from .upright import align_upright_pairs
 
 __all__ = [
     "MATCHERS",
@@ -323,7 +323,7 @@ def match_samples(
         Matcher options: :func:`fmapflow.maps.spectral_match.match_pair` (spectral),
         :func:`fmapflow.maps.rigid.align_pairs` plus ``max_distance`` of
         :func:`fmapflow.maps.rigid.pair_correspondences` (rigid), or
-        :func:`fmapflow.maps.upright.align_upright` plus ``max_distance`` (upright).
+        :func:`fmapflow.maps.upright.align_upright_pairs` plus ``max_distance`` (upright).
 
     Returns
     -------
@@ -443,31 +443,29 @@ def _match_upright(data, pairs, out, dist, m, c, round_trip, options):
     max_distance = options.pop("max_distance", None)
     options.pop("k", None)
     shapes = [d.rigid for d in data]
-    cache: dict[tuple[int, int], list] = {}
-
-    def get(i, j):
-        if (i, j) not in cache:
-            try:
-                cache[(i, j)] = align_upright(shapes[i], shapes[j], k=c, **options)
-            except ValueError as exc:
-                raise InputError(str(exc)) from None
-        return cache[(i, j)]
-
+    need = [tuple(p) for p in pairs.tolist()]
+    if round_trip is not None:
+        have = set(need)
+        need += sorted({(b, a) for a, b in have if (b, a) not in have})
+    try:
+        found = align_upright_pairs(shapes, np.array(need, dtype=np.int64), k=c, **options)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    als = dict(zip(need, found, strict=True))
     for p, (i, j) in enumerate(map(tuple, pairs.tolist())):
         src, dst = shapes[i], shapes[j]
-        for k, al in enumerate(get(i, j)[:c]):
+        for k, al in enumerate(als[(i, j)][:c]):
             img, _ = _match_sample_points(dst, al.apply(src.sample_points), max_distance, False)
             cols = slice(k * m, k * m + img.size)
-            if round_trip is not None:
-                back = get(j, i)
-                if k < len(back):
-                    ok = img >= 0
-                    d = np.full(img.size, np.inf)
-                    d[ok] = np.linalg.norm(back[k].apply(dst.vertex_tree.data[img[ok]])
-                                           - src.sample_points[ok], axis=1)
-                    d *= src.radius / np.sqrt(data[i].area)  # normalized -> unit-area
-                    dist[p, cols] = d
-                    img = np.where(d <= round_trip, img, -1)
+            back = als[(j, i)] if round_trip is not None else []
+            if k < len(back):
+                ok = img >= 0
+                d = np.full(img.size, np.inf)
+                d[ok] = np.linalg.norm(back[k].apply(dst.vertex_tree.data[img[ok]])
+                                       - src.sample_points[ok], axis=1)
+                d *= src.radius / np.sqrt(data[i].area)  # normalized -> unit-area distance
+                dist[p, cols] = d
+                img = np.where(d <= round_trip, img, -1)
             out[p, cols] = img
 
 

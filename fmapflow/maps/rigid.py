@@ -579,6 +579,11 @@ class _Stack:
         self.dims = np.stack([s.grid_dims for s in shapes])
         self.pmin, self.pmax = self.points3.min(axis=1), self.points3.max(axis=1)
         self.radius = np.array([s.radius for s in shapes])
+        # surface normals, for the upright matcher (absent in data of older versions)
+        self.normals3 = self.normals = None
+        if all(s.normals is not None for s in shapes):
+            self.normals3 = np.stack([s.normals for s in shapes])
+            self.normals = self.normals3.reshape(-1, 3)
 
     def nearest(self, d: np.ndarray, z: np.ndarray, mode: str) -> np.ndarray:
         """Global index of the (approximately) nearest point of shape ``d[b]`` to ``z[b]``.

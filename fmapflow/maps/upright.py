@@ -3,8 +3,9 @@
 A similarity transform cannot map a stool onto a chair, nor a bar chair onto a dining
 chair: the proportions of their parts differ (a bar chair's legs are two thirds of its
 height, a dining chair's less than half), so the best similarity puts the stool's seat on
-the chair's back (measured on COSEG: the samples' part labels agree for 0.33-0.57 of the
-stools' and bar chairs' rigid maps, against 0.78-0.89 for the other chairs).  For a
+the chair's back (measured on COSEG, ``benchmarks/bench_upright.py``: the samples of the
+stools and bar chairs land on the right part for 0.39-0.59 of them with the rigid matcher,
+0.77-0.80 with this one; over all pairs 0.773 and 0.890).  For a
 collection that is *upright* (a known up axis, as in repositories of furniture) a richer
 transform fixes this:
 
@@ -29,22 +30,29 @@ finds the ``n_support`` largest ones per shape, and every (source, target) pair 
 is a start (the warp sends the floor to the floor and one support height onto the
 other), as is the plain start (floor to floor, top to top).  The start pairing the two
 largest supports is preferred unless another start's residual is smaller by more than
-``margin``: on COSEG the preferred start's maps were right more often than the lowest
-residual's (0.82 against 0.79 label agreement for the stools and bar chairs).
+``margin``: in a prototype on COSEG the preferred start's maps were right more often than
+the lowest residual's (0.81 against 0.79 label agreement for the stools and bar chairs).
+Every start runs a coarse ICP on few points; the preferred and the best ones go on to
+the fine ICP.
 
-Cost: about 30 ms per start with the defaults (k-d tree look-ups of 512 points), 5 starts
-per pair: ~0.15 s per ordered pair, some 20x the rigid matcher.
+Two implementations: :func:`align_upright` (one pair, k-d trees and
+:func:`scipy.optimize.lsq_linear`: the reference) and :func:`align_upright_pairs` (many
+pairs as one array program with the rigid matcher's voxel-grid look-ups and a closed-form
+warp solver; what :func:`fmapflow.maps.initial.match_samples` uses).  On the COSEG chairs
+they take 73 and 12 ms per pair for the same accuracy (0.884 and 0.890 label agreement),
+against 4-7 ms for the rigid matcher.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import lsq_linear
+from scipy.optimize import lsq_linear, nnls
 from scipy.spatial import cKDTree
 
-from .rigid import RigidShape
+from .rigid import RigidShape, _Stack
 
 __all__ = [
     "HeightWarp",
@@ -52,6 +60,7 @@ __all__ = [
     "support_heights",
     "fit_upright",
     "align_upright",
+    "align_upright_pairs",
 ]
 
 
@@ -402,3 +411,305 @@ def align_upright(
     pref = order.index(0) if 0 in order[:n_fine] else None
     results = [fine[q] for q in ranked(fine, pref)] + [inits[q] for q in order[n_fine:]]
     return results[: max(int(k), 1)]
+
+
+# --------------------------------------------------------------------------------------
+# Batched fast path: many pairs, every start of a batch in one array program
+# --------------------------------------------------------------------------------------
+
+
+def _rot(R: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Batched ``x @ R^T``: R (B, 2, 2), x (B, n, 2)."""
+    return np.matmul(x, R.transpose(0, 2, 1))
+
+
+def _warp_eval(y, lo, step, values, slopes):
+    """Batched warps on uniform knots: heights (B, n) -> (warped (B, n), slopes (B, n))."""
+    k = slopes.shape[1]
+    q = np.clip(((y - lo[:, None]) / step[:, None]).astype(np.intp), 0, k - 1)
+    q = np.where(y < lo[:, None], 0, q)  # truncation toward zero below the first knot
+    v0 = np.take_along_axis(values, q, axis=1)
+    sl = np.take_along_axis(slopes, q, axis=1)
+    return v0 + sl * (y - (lo[:, None] + q * step[:, None])), sl
+
+
+def _warp_inverse(z, lo, step, values, slopes):
+    """Inverse of the batched warps (every slope positive): (B, n) -> (B, n)."""
+    k = slopes.shape[1]
+    q = np.sum(z[:, :, None] >= values[:, None, 1:k], axis=2)
+    v0 = np.take_along_axis(values, q, axis=1)
+    sl = np.take_along_axis(slopes, q, axis=1)
+    return lo[:, None] + q * step[:, None] + (z - v0) / sl
+
+
+def _solve_warps(ya, yb, w, lo, step, k, *, min_slope, smoothness):
+    """Batched :func:`_fit_warp` with weights, on uniform knots.
+
+    Per problem: ``min sum_m w_m (c + Z_m s - yb_m)^2 + lam ||D s||^2`` over the offset ``c``
+    and the slopes ``s >= min_slope``; the offset is eliminated (Schur complement of the
+    normal equations), the unconstrained solution is kept where it satisfies the bound,
+    the others are solved as an NNLS problem on the Cholesky factor.
+
+    Parameters
+    ----------
+    ya, yb, w : ndarray, shape (B, m)
+        Source and target heights of the pairs, and their weights.
+    lo, step : ndarray, shape (B,)
+        First knot and knot spacing.
+    k : int
+        Pieces.
+
+    Returns
+    -------
+    values : ndarray, shape (B, k + 1)
+    slopes : ndarray, shape (B, k)
+    """
+    B = ya.shape[0]
+    starts = lo[:, None] + step[:, None] * np.arange(k)[None, :]
+    Z = np.clip(ya[:, :, None] - starts[:, None, :], 0.0, step[:, None, None])
+    Z[:, :, 0] += np.minimum(ya - lo[:, None], 0.0)  # linear below the first knot
+    Z[:, :, -1] += np.maximum(ya - (lo + k * step)[:, None], 0.0)  # and above the last
+    Zw = Z * w[:, :, None]
+    sw = w.sum(axis=1)
+    zw = Zw.sum(axis=1)
+    G = np.matmul(Zw.transpose(0, 2, 1), Z)
+    hz = np.matmul(Zw.transpose(0, 2, 1), yb[:, :, None])[:, :, 0]
+    hy = np.einsum("bm,bm->b", w, yb)
+    # the smoothness weight of _fit_warp: (smoothness * sqrt(m) * spacing)^2 per row
+    D = np.eye(k - 1, k) - np.eye(k - 1, k, 1)
+    G = G + ((smoothness * step) ** 2 * sw)[:, None, None] * (D.T @ D)[None]
+    M = G - zw[:, :, None] * zw[:, None, :] / sw[:, None, None]
+    r = hz - zw * (hy / sw)[:, None]
+    M += 1e-12 * np.trace(M, axis1=1, axis2=2)[:, None, None] * np.eye(k)
+    s = np.linalg.solve(M, r[:, :, None])[:, :, 0]
+    for b in np.flatnonzero((s < min_slope).any(axis=1)):
+        # s = min_slope + u, u >= 0:  min 1/2 u'Mu - (r - M min_slope)'u  =  NNLS on L'
+        L = np.linalg.cholesky(M[b])
+        u, _ = nnls(L.T, np.linalg.solve(L, r[b] - M[b] @ np.full(k, min_slope)))
+        s[b] = min_slope + u
+    c = (hy - np.einsum("bq,bq->b", zw, s)) / sw
+    values = c[:, None] + np.concatenate(
+        [np.zeros((B, 1)), np.cumsum(s * step[:, None], axis=1)], axis=1)
+    return values, s
+
+
+def _fit_horizontal_batch(a, b, w):
+    """Batched weighted :func:`_fit_horizontal`: a, b (B, m, 2), w (B, m)."""
+    sw = w.sum(axis=1)
+    ma = np.einsum("bm,bmi->bi", w, a) / sw[:, None]
+    mb = np.einsum("bm,bmi->bi", w, b) / sw[:, None]
+    A, Bc = a - ma[:, None], b - mb[:, None]
+    U, _, Vt = np.linalg.svd(np.matmul((Bc * w[:, :, None]).transpose(0, 2, 1), A))
+    U[:, :, 1] *= np.where(np.linalg.det(U @ Vt) < 0, -1.0, 1.0)[:, None]
+    R = U @ Vt
+    va = np.einsum("bm,bm->b", w, np.einsum("bmi,bmi->bm", A, A))
+    vb = np.einsum("bm,bm->b", w, np.einsum("bmi,bmi->bm", Bc, Bc))
+    s = np.sqrt(vb / np.maximum(va, 1e-300))
+    return R, s, mb - s[:, None] * np.einsum("bij,bj->bi", R, ma)
+
+
+def _transform(R, s, t, lo, step, values, slopes, x, nx, up, h):
+    """Points and unit normals (B, n, 3) through batched upright transforms."""
+    z, nz = np.empty_like(x), np.empty_like(nx)
+    z[:, :, h] = s[:, None, None] * _rot(R, x[:, :, h]) + t[:, None]
+    z[:, :, up], sl = _warp_eval(x[:, :, up], lo, step, values, slopes)
+    nz[:, :, h] = _rot(R, nx[:, :, h]) / s[:, None, None]
+    nz[:, :, up] = nx[:, :, up] / sl
+    nz /= np.maximum(np.linalg.norm(nz, axis=2, keepdims=True), 1e-300)
+    return z, nz
+
+
+def _icp_batch(st: _Stack, si, di, R, s, t, lo, step, values, *, up, n_points, iterations,
+               mode, trim, normal_weight, min_cos, min_slope, smoothness, rtol=1e-3):
+    """Batched :func:`fit_upright` of B problems with the rigid matcher's look-ups.
+
+    Nearest points come from the voxel grids of :class:`fmapflow.maps.rigid._Stack`
+    (``mode``: ``"grid"`` or ``"descent"``); the target points are pulled back through
+    the inverse transform to find their nearest source points, whose distances are then
+    measured forward in the target frame.
+
+    Returns
+    -------
+    R, s, t, values, residual : shapes (B, 2, 2), (B,), (B, 2), (B, k + 1), (B,)
+    """
+    h = _horizontal(up)
+    n = min(int(n_points), st.m)
+    X, Y = st.points3[si, :n], st.points3[di, :n]
+    NX, NY = st.normals3[si, :n], st.normals3[di, :n]
+    k = values.shape[1] - 1
+    keep = max(1, int(round((1.0 - trim) * n)))
+    R, s, t, values = R.copy(), s.copy(), t.copy(), values.copy()
+    residual = np.full(len(si), np.inf)
+    previous = np.full(len(si), np.inf)
+    act = np.arange(len(si))  # problems still iterating
+    for it in range(iterations + 1):
+        Ya, NYa = Y[act], NY[act]
+        Ra, sa, ta, va, loa, stepa = R[act], s[act], t[act], values[act], lo[act], step[act]
+        slopes = np.diff(va, axis=1) / stepa[:, None]
+        Z, NZ = _transform(Ra, sa, ta, loa, stepa, va, slopes, X[act], NX[act], up, h)
+        jq = st.nearest(di[act], Z, mode)
+        Q = st.points.take(jq, axis=0)
+        df = np.linalg.norm(Z - Q, axis=2)
+        cf = np.abs(np.einsum("bni,bni->bn", NZ, st.normals.take(jq, axis=0)))
+        W = np.empty_like(Ya)
+        W[:, :, h] = _rot(Ra.transpose(0, 2, 1), Ya[:, :, h] - ta[:, None]) / sa[:, None, None]
+        W[:, :, up] = _warp_inverse(Ya[:, :, up], loa, stepa, va, slopes)
+        jp = st.nearest(si[act], W, mode)
+        P = st.points.take(jp, axis=0)
+        TP, NTP = _transform(Ra, sa, ta, loa, stepa, va, slopes, P,
+                             st.normals.take(jp, axis=0), up, h)
+        db = np.linalg.norm(TP - Ya, axis=2)
+        cb = np.abs(np.einsum("bni,bni->bn", NTP, NYa))
+        ff = np.sqrt(df**2 + normal_weight**2 * (1.0 - np.minimum(cf, 1.0) ** 2))
+        fb = np.sqrt(db**2 + normal_weight**2 * (1.0 - np.minimum(cb, 1.0) ** 2))
+        pf = np.partition(ff, keep - 1, axis=1)
+        pb = np.partition(fb, keep - 1, axis=1)
+        res = 0.5 * (np.sqrt(np.mean(pf[:, :keep] ** 2, axis=1))
+                     + np.sqrt(np.mean(pb[:, :keep] ** 2, axis=1)))
+        residual[act] = res
+        if it == iterations:
+            break
+        done = np.abs(previous[act] - res) < rtol * res
+        previous[act] = res
+        w = np.concatenate([(ff <= pf[:, keep - 1 : keep]) & (cf >= min_cos),
+                            (fb <= pb[:, keep - 1 : keep]) & (cb >= min_cos)], axis=1)
+        w = w.astype(float)
+        few = w.sum(axis=1) < 3 * (k + 1)  # too few compatible pairs: keep the transform
+        w[few] = 1.0  # a well-posed placeholder fit, discarded
+        a = np.concatenate([X[act], P], axis=1)
+        b = np.concatenate([Q, Ya], axis=1)
+        R1, s1, t1 = _fit_horizontal_batch(a[:, :, h], b[:, :, h], w)
+        v1, _ = _solve_warps(a[:, :, up], b[:, :, up], w, loa, stepa, k, min_slope=min_slope,
+                             smoothness=smoothness)
+        upd = act[~few]
+        R[upd], s[upd], t[upd], values[upd] = R1[~few], s1[~few], t1[~few], v1[~few]
+        act = act[~(done | few)]
+        if act.size == 0:
+            break
+    return R, s, t, values, residual
+
+
+def _pair_starts(st: _Stack, a: int, b: int, n: int, up: int, n_knots: int, n_support: int):
+    """Starts of one pair (stack indices): labels and (R, s, t, lo, step, values) each."""
+    h = _horizontal(up)
+    X, NX = st.points3[a, :n], st.normals3[a, :n]
+    Y, NY = st.points3[b, :n], st.normals3[b, :n]
+    lo, hi = float(X[:, up].min()), float(X[:, up].max())
+    lo_t, hi_t = float(Y[:, up].min()), float(Y[:, up].max())
+    scale = float(np.ptp(Y[:, h], axis=0).mean() / max(np.ptp(X[:, h], axis=0).mean(), 1e-12))
+    shift = Y[:, h].mean(axis=0) - scale * X[:, h].mean(axis=0)
+    starts = [(f"support:{p}/{q}", ys, yt)
+              for p, ys in enumerate(support_heights(X, NX, up=up, count=n_support))
+              for q, yt in enumerate(support_heights(Y, NY, up=up, count=n_support))]
+    starts.append(("ends", None, None))
+    out = []
+    for label, ys, yt in starts:
+        warp = _start_warp(lo, hi, ys, yt, lo_t, hi_t, n_knots)
+        out.append((label, scale, shift, lo, (hi - lo) / n_knots, warp.values))
+    return out
+
+
+def align_upright_pairs(
+    shapes: Sequence[RigidShape], pairs: np.ndarray, *, up: int = 1, k: int = 1,
+    n_knots: int = 8, n_support: int = 2, n_points: int = 512, iterations: int = 20,
+    coarse_points: int = 128, coarse_iterations: int = 8, margin: float = 0.2,
+    mode: str = "grid", batch_size: int = 64, trim: float = 0.3, normal_weight: float = 0.2,
+    min_cos: float = 0.5, min_slope: float = 0.05, smoothness: float = 0.1,
+) -> list[list[UprightAlignment]]:
+    """Upright alignments of many pairs (the fast path of :func:`align_upright`).
+
+    The same model, starts, stages and preference as :func:`align_upright`, run for all
+    starts of ``batch_size`` pairs at once with the voxel-grid nearest points of the rigid
+    matcher (error up to about a voxel) instead of k-d trees, and the warp's bounded
+    least squares solved in closed form where the bound is inactive.  ~15 ms per pair
+    with the defaults against ~75 ms for :func:`align_upright`, with the same accuracy
+    (``benchmarks/bench_upright.py``).
+
+    Parameters
+    ----------
+    shapes : sequence of RigidShape
+        With normals, all built with the same ``n_points``.
+    pairs : array of int, shape (P, 2)
+        Rows ``(i, j)``: align ``shapes[i]`` onto ``shapes[j]``.
+    mode : {"grid", "descent"}
+        Nearest-point look-ups of the fine stage (the coarse one uses the grid).
+    batch_size : int
+        Pairs per array program.
+    up, k, n_knots, n_support, n_points, iterations, coarse_points, coarse_iterations, margin
+        See :func:`align_upright`.
+    trim, normal_weight, min_cos, min_slope, smoothness
+        See :func:`fit_upright`.
+
+    Returns
+    -------
+    list of list of UprightAlignment
+        Per pair, ``k`` alignments (fewer if there are fewer starts), preferred first.
+
+    Raises
+    ------
+    ValueError
+        Bad options, or a shape without normals.
+    """
+    if up not in (0, 1, 2):
+        raise ValueError(f"up must be 0, 1 or 2, got {up}")
+    if mode not in ("grid", "descent"):
+        raise ValueError(f"mode must be 'grid' or 'descent', got {mode!r}")
+    if not 0.0 <= trim < 1.0:
+        raise ValueError(f"trim must be in [0, 1), got {trim}")
+    missing = [sh.id for sh in shapes if sh.normals is None]
+    if missing:
+        raise ValueError(f"shape {missing[0]}: rigid data without surface normals (made by an "
+                         "older fmapflow); recompute it with rigid_shape")
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    k = max(int(k), 1)
+    n_fine = max(k, 2)
+    opts = dict(up=up, trim=trim, normal_weight=normal_weight, min_cos=min_cos,
+                min_slope=min_slope, smoothness=smoothness)
+    out: list[list[UprightAlignment]] = []
+    for first in range(0, len(pairs), max(int(batch_size), 1)):
+        chunk = pairs[first : first + max(int(batch_size), 1)]
+        used, inv = np.unique(chunk, return_inverse=True)
+        inv = inv.reshape(-1, 2)
+        st = _Stack([shapes[u] for u in used])
+        n = min(int(n_points), st.m)
+        rows, si, di, labels, par = [], [], [], [], []
+        for p, (a, b) in enumerate(inv):
+            for start in _pair_starts(st, int(a), int(b), n, up, int(n_knots),
+                                      int(n_support)):
+                rows.append(p)
+                si.append(a)
+                di.append(b)
+                labels.append(start[0])
+                par.append(start[1:])
+        rows, si, di = np.array(rows), np.array(si), np.array(di)
+        scale, shift, lo, step, values = (np.array(x, dtype=float) for x in zip(*par, strict=True))
+        R = np.broadcast_to(np.eye(2), (len(rows), 2, 2)).copy()
+        # coarse stage: every start
+        R, scale, shift, values, res = _icp_batch(
+            st, si, di, R, scale, shift, lo, step, values, n_points=coarse_points,
+            iterations=coarse_iterations, mode="grid", **opts)
+
+        def ranked(idx, r, pref):
+            # by residual; the preferred start first unless clearly beaten
+            order = sorted(idx, key=lambda q: r[q])
+            if pref in order and r[pref] <= (1.0 + margin) * r[order[0]]:
+                order = [pref] + [q for q in order if q != pref]
+            return order
+
+        first_of = {p: int(np.flatnonzero(rows == p)[0]) for p in range(len(chunk))}
+        orders = {p: ranked(list(np.flatnonzero(rows == p)), res, first_of[p])
+                  for p in range(len(chunk))}
+        fine = np.array([q for p in range(len(chunk)) for q in orders[p][:n_fine]])
+        # fine stage: the preferred and best coarse starts of every pair
+        Rf, sf, tf, vf, rf = _icp_batch(
+            st, si[fine], di[fine], R[fine], scale[fine], shift[fine], lo[fine], step[fine],
+            values[fine], n_points=n, iterations=iterations, mode=mode, **opts)
+        R[fine], scale[fine], shift[fine], values[fine], res[fine] = Rf, sf, tf, vf, rf
+        for p in range(len(chunk)):
+            top = ranked(orders[p][:n_fine], res, first_of[p]) + orders[p][n_fine:]
+            out.append([
+                UprightAlignment(up, R[q], float(scale[q]), shift[q],
+                                 HeightWarp(lo[q] + step[q] * np.arange(int(n_knots) + 1),
+                                            values[q]), float(res[q]), labels[q])
+                for q in top[:k]])
+    return out
