@@ -107,7 +107,8 @@ def bench_generated(count: int, seed: int) -> dict:
         for (i, j), m in zip(pairs, M, strict=True):
             truth = true_correspondence(gens[i], gens[j], vertices=samples[i])
             has = (truth >= 0) & (m >= 0)
-            right += int(np.sum(gens[j].vertex_part[m[has]] == gens[i].vertex_part[samples[i][has]]))
+            part = gens[i].vertex_part[samples[i][has]]
+            right += int(np.sum(gens[j].vertex_part[m[has]] == part))
             err = np.linalg.norm(gens[j].vertices[m[has]] - gens[j].vertices[truth[has]], axis=1)
             within += int(np.sum(err / np.sqrt(shapes[j].area) <= 0.10))
             total += int(has.sum())

@@ -346,7 +346,7 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
                    help="initial correspondences: rigid alignment (man-made, soups), spectral "
                    "(organic, near-isometric), upright (+Y-up furniture whose parts' "
                    "proportions differ, e.g. stools and bar chairs among chairs: support "
-                   "surfaces aligned and heights warped; ~40x slower than rigid), auto "
+                   "surfaces aligned and heights warped; ~3x slower than rigid), auto "
                    "(default: rigid or spectral from the meshes)")
     r.add_argument("--latent-graph", default="knn", choices=["knn", "complete"],
                    help="which latent-space pairs get an initial map at upper levels "
