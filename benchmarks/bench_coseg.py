@@ -272,7 +272,7 @@ def bench_generated(work: Path, *, count, seed, matchers, build, options) -> dic
     return out
 
 
-def bench_shrec(data: Path, work: Path, *, classes, build, options) -> dict:
+def bench_shrec(data: Path, work: Path, *, classes, build, options, forced_parts=()) -> dict:
     out = {}
     for cls in classes:
         root = data / "shrec07" / cls
@@ -288,8 +288,10 @@ def bench_shrec(data: Path, work: Path, *, classes, build, options) -> dict:
         entry = {"n_shapes": len(ids), "network": net_t, "latent_dim": int(net.Y.shape[1]),
                  "seconds_inputs": round(t_in, 2),
                  "human_segmentations": int(sum(len(h) for h in human))}
-        for method in METHODS:
-            res, sec = segment(net, inputs, method, **options)
+        runs = [(m, m, {}) for m in METHODS]
+        runs += [(f"refined-parts-{k}", "refined", {"n_parts": k}) for k in forced_parts]
+        for method, how, extra in runs:
+            res, sec = segment(net, inputs, how, **options, **extra)
             per = {}
             for s, sid in enumerate(ids):
                 ri = [rand_index(res.labels[s], h, areas[s]) for h in human[s]]
@@ -333,6 +335,9 @@ def main(argv=None) -> int:
     p.add_argument("--gen-seed", type=int, default=0)
     p.add_argument("--shrec-classes", nargs="+",
                    default=["human", "fourleg", "armadillo", "airplane"])
+    p.add_argument("--shrec-parts", type=int, nargs="*", default=[5],
+                   help="SHREC'07 also with the number of parts forced to these "
+                   "(refined-parts-N; default 5)")
     p.add_argument("--no-build", action="store_true",
                    help="fail instead of running `fmapflow run` for a missing store")
     p.add_argument("--methods", nargs="+", default=["refined", "refined-exclusive",
@@ -376,7 +381,8 @@ def main(argv=None) -> int:
                                                   options=options)
     if "shrec07" not in args.skip:
         doc["shrec07"] = bench_shrec(args.data, args.work, classes=args.shrec_classes,
-                                     build=build, options=options)
+                                     build=build, options=options,
+                                     forced_parts=args.shrec_parts)
     doc["seconds_total"] = round(time.perf_counter() - t0, 1)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=2))

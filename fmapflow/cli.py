@@ -227,7 +227,9 @@ def _cmd_coseg(args: argparse.Namespace) -> int:
     res = write_cosegmentation(args.store, out=args.out, threshold=args.threshold,
                                smoothness=args.smoothness, shapes=args.shapes,
                                plot=not args.no_plot, method=args.method,
-                               max_parts=args.max_parts, merge_effect=args.merge_effect,
+                               max_parts=args.max_parts, n_parts=args.parts,
+                               min_silhouette=args.min_silhouette,
+                               merge_effect=args.merge_effect,
                                merge_area_ratio=args.merge_area_ratio,
                                merge_exclusive=args.merge_exclusive, heat=args.heat)
     log.info("%d subspaces of (14); %d parts over %d shapes: %s", res["n_groups"],
@@ -497,6 +499,12 @@ without any of them the whole shape is used.
                    "subspaces: the paper's MRF over the (14) subspaces only")
     c.add_argument("--max-parts", type=int, default=8,
                    help="most parts the clustering may find (default 8; refined only)")
+    c.add_argument("--parts", type=int, default=None,
+                   help="force this number of clusters instead of choosing it by silhouette "
+                   "(refined only; instance merging may still join some)")
+    c.add_argument("--min-silhouette", type=float, default=0.25,
+                   help="when no number of clusters reaches this silhouette the collection "
+                   "is one part (default 0.25, 'no substantial structure'; refined only)")
     c.add_argument("--merge-effect", type=float, default=0.4,
                    help="clusters whose face signatures differ by less than this effect "
                    "size (Cohen's d) and cover about equal areas are instances of one part, "

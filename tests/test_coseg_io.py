@@ -119,3 +119,18 @@ def test_bad_store_exits_1(tmp_path):
     (tmp_path / "junk").mkdir()
     assert main(["-q", "coseg", "--store", str(tmp_path / "junk"),
                  "--out", str(tmp_path / "o")]) == 1
+
+
+def test_number_of_parts_can_be_forced_or_floored(run, tmp_path):
+    store, _, _ = run
+    out = tmp_path / "forced"
+    assert main(["-q", "coseg", "--store", str(store), "--out", str(out), "--parts", "2",
+                 "--merge-effect", "0", "--no-plot"]) == 0
+    assert json.loads((out / "coseg.json").read_text())["n_parts"] == 2
+    # no number of clusters reaches a silhouette above 1: one part
+    out = tmp_path / "floored"
+    assert main(["-q", "coseg", "--store", str(store), "--out", str(out), "--min-silhouette",
+                 "1.01", "--no-plot"]) == 0
+    doc = json.loads((out / "coseg.json").read_text())
+    assert doc["n_parts"] == 1
+    assert all(set(c) <= {"0", "-1"} for c in doc["label_counts"].values())

@@ -1063,6 +1063,7 @@ def cosegment(
     heat: float = 8.0,
     max_parts: int = 8,
     n_parts: int | None = None,
+    min_silhouette: float = 0.25,
     merge_effect: float = 0.4,
     merge_area_ratio: float = 0.35,
     merge_exclusive: bool = False,
@@ -1119,9 +1120,11 @@ def cosegment(
     edge_lengths : sequence of N arrays (E_s,), optional
         Shared edge lengths (:func:`face_adjacency` ``return_lengths``): the pairwise term
         multiplied by ``length / mean length``, so (17) integrates along the cut.
-    heat, max_parts, n_parts, samples_per_shape
+    heat, max_parts, n_parts, min_silhouette, samples_per_shape
         See :func:`latent_face_embedding` and :func:`consistent_parts` (``n_parts`` forces
-        the number of clusters).
+        the number of clusters; below ``min_silhouette`` for every number of clusters the
+        collection is one part: 0.25 is Kaufman and Rousseeuw's "no substantial structure"
+        bound).
     merge_effect, merge_area_ratio : float
         ``max_effect`` and ``max_area_ratio`` of :func:`merge_instances` (0: no merging).
         Defaults 0.4 and 0.35 for statistics on MRF segments (``merge_on="mrf"``); they
@@ -1205,6 +1208,7 @@ def cosegment(
     ev = (lambda s: None) if evals is None else (lambda s: evals[s])
     E = [latent_face_embedding(Y[s][rows], fcs[s], evals=ev(s), heat=heat) for s in range(N)]
     C, info = consistent_parts(E, face_areas, max_parts=max_parts, n_parts=n_parts,
+                               min_silhouette=min_silhouette,
                                samples_per_shape=samples_per_shape, seed=seed)
     def solve_mrfs(parts):
         labels, presence = [], np.zeros((N, len(parts)), dtype=bool)
