@@ -126,6 +126,8 @@ def main() -> None:
     ap.add_argument("--pair-knn", type=int, default=10,
                     help="level-1 pair graph (default 10; 0 = all ordered pairs)")
     ap.add_argument("--latent-knn", type=int, default=10)
+    ap.add_argument("--matcher", default="auto", choices=["auto", "rigid", "spectral", "upright"],
+                    help="initial correspondences (default auto: rigid on the generated soups)")
     ap.add_argument("--memory-limit", default="2GiB", help="per worker (default 2GiB)")
     ap.add_argument("--work", default="/tmp/fmapflow-bench", help="collections and stores")
     ap.add_argument("--speedup", action="store_true", help="also run with 1 worker")
@@ -143,7 +145,8 @@ def main() -> None:
     gen = time.perf_counter() - t0
     print(f"collection of {args.count} chairs ready in {gen:.1f} s", flush=True)
     cfg = Config(group_size=args.group_size, levels=args.levels, pair_knn=args.pair_knn,
-                 latent_knn=args.latent_knn)
+                 latent_knn=args.latent_knn, matcher=args.matcher)
+    tag = "" if args.matcher == "auto" else f"-{args.matcher}"
     runs = []
     ceiling = None
     if args.speedup:
@@ -152,11 +155,11 @@ def main() -> None:
               flush=True)
     counts = [1, args.workers] if args.speedup else [args.workers]
     for w in counts:
-        store = work / f"run-{args.count}-w{w}.zarr"
+        store = work / f"run-{args.count}{tag}-w{w}.zarr"
         r = one_run(coll / "shapes", store, w, cfg, args.memory_limit, resume=args.resume)
         print(json.dumps(r, indent=1), flush=True)
         runs.append(r)
-    best = work / f"run-{args.count}-w{args.workers}.zarr"
+    best = work / f"run-{args.count}{tag}-w{args.workers}.zarr"
     t1 = time.perf_counter()
     acc = score_generated(best, coll / "truth", n_pairs=args.eval_pairs, seed=1)
     for cat in acc.values():
@@ -169,6 +172,7 @@ def main() -> None:
         "count": args.count,
         "config": {"group_size": args.group_size, "levels": args.levels,
                    "pair_knn": args.pair_knn, "latent_knn": args.latent_knn,
+                   "matcher": args.matcher,
                    "memory_limit": args.memory_limit},
         "generate_seconds": gen,
         "runs": runs,
@@ -184,7 +188,8 @@ def main() -> None:
         print(f"speed-up 1 -> {args.workers} workers: {result['speedup']:.2f}x "
               f"(machine ceiling {ceiling['ceiling']:.2f}x before, "
               f"{again['ceiling']:.2f}x after)")
-    out = Path(args.out) if args.out else RESULTS / f"multilevel_{args.count}.json"
+    name = f"multilevel_{args.count}{tag.replace('-', '_')}.json"
+    out = Path(args.out) if args.out else RESULTS / name
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))
     print(json.dumps(result["accuracy"], indent=1))
