@@ -16,6 +16,8 @@ height warp), on:
   (Euclidean / sqrt(target area)), samples whose part is absent on the target left out.
 
 Times: wall time of ``match_samples`` over all pairs after the per-shape set-up, per pair.
+On the COSEG chairs the per-pair reference implementation of the upright model
+(:func:`fmapflow.maps.upright.align_upright`, alignment only) is timed and scored too.
 Usage (one core)::
 
     taskset -c 1 .venv/bin/python benchmarks/bench_upright.py
@@ -43,6 +45,7 @@ sys.path.insert(0, str(REPO))
 from fmapflow.evaluation.datasets import coseg_chairs  # noqa: E402
 from fmapflow.geometry import load_shape, sample_vertices, shape_from_arrays  # noqa: E402
 from fmapflow.maps.initial import match_samples, prepare_matching  # noqa: E402
+from fmapflow.maps.upright import align_upright  # noqa: E402
 from fmapflow.synth.chairs import generate_shape, true_correspondence  # noqa: E402
 
 MATCHERS = ("rigid", "upright")
@@ -93,6 +96,20 @@ def bench_coseg(data: Path) -> dict:
                         "ms_per_pair": round(1e3 * sec / len(pairs), 1)}
         print(f"coseg_chairs {matcher:8s} label agreement {np.nanmean(agree):.3f}  "
               f"{1e3 * sec / len(pairs):.1f} ms/pair", flush=True)
+    # the per-pair reference implementation (k-d trees, lsq_linear) of the same model
+    rig = [prepare_matching(s, m, matcher="upright", seed=0).rigid
+           for s, m in zip(shapes, samples, strict=True)]
+    t0 = time.perf_counter()
+    als = [align_upright(rig[i], rig[j])[0] for i, j in pairs]
+    sec = time.perf_counter() - t0
+    agree = [np.mean(vlab[i][samples[i]] == vlab[j][rig[j].vertex_tree.query(
+        a.apply(rig[i].sample_points))[1]]) for (i, j), a in zip(pairs, als, strict=True)]
+    out["upright_reference"] = {"label_agreement": round(float(np.mean(agree)), 4),
+                                "seconds": round(sec, 2),
+                                "ms_per_pair": round(1e3 * sec / len(pairs), 1),
+                                "note": "align_upright per pair, alignment only"}
+    print(f"coseg_chairs upright reference (align_upright) label agreement "
+          f"{np.mean(agree):.3f}  {1e3 * sec / len(pairs):.1f} ms/pair", flush=True)
     return out
 
 

@@ -1,4 +1,5 @@
-"""Functional correspondences, pairwise initial maps, fmap <-> point map conversion."""
+"""Functional correspondences, pairwise initial maps (rigid, upright, spectral), fmap <-> point map
+conversion."""
 
 from .correspondence import (
     PointCorrespondences,
@@ -20,11 +21,14 @@ from .initial import (
 )
 from .pointmap import fmap_to_pointmap, pointmap_to_fmap
 from .rigid import align_pair, align_pairs, rigid_correspondences, rigid_shape
+from .upright import align_upright, align_upright_pairs
 
 __all__ = [
     "PointCorrespondences",
     "align_pair",
     "align_pairs",
+    "align_upright",
+    "align_upright_pairs",
     "fmap_to_pointmap",
     "functional_correspondences",
     "least_squares_map",

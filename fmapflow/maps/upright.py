@@ -39,8 +39,8 @@ Two implementations: :func:`align_upright` (one pair, k-d trees and
 :func:`scipy.optimize.lsq_linear`: the reference) and :func:`align_upright_pairs` (many
 pairs as one array program with the rigid matcher's voxel-grid look-ups and a closed-form
 warp solver; what :func:`fmapflow.maps.initial.match_samples` uses).  On the COSEG chairs
-they take 73 and 12 ms per pair for the same accuracy (0.884 and 0.890 label agreement),
-against 4-7 ms for the rigid matcher.
+(``benchmarks/bench_upright.py``) they take 88.9 and 13.7 ms per pair for the same
+accuracy (0.884 and 0.890 label agreement), the rigid matcher 4.7 ms.
 """
 
 from __future__ import annotations
@@ -621,8 +621,8 @@ def align_upright_pairs(
     The same model, starts, stages and preference as :func:`align_upright`, run for all
     starts of ``batch_size`` pairs at once with the voxel-grid nearest points of the rigid
     matcher (error up to about a voxel) instead of k-d trees, and the warp's bounded
-    least squares solved in closed form where the bound is inactive.  ~15 ms per pair
-    with the defaults against ~75 ms for :func:`align_upright`, with the same accuracy
+    least squares solved in closed form where the bound is inactive.  14 ms per pair with
+    the defaults against 89 ms for :func:`align_upright`, with the same accuracy
     (``benchmarks/bench_upright.py``).
 
     Parameters
