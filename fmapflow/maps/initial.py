@@ -45,8 +45,13 @@ from ..geometry.mesh import Shape
 from ..log import get_logger
 from . import spectral_match as sm
 from .functional import point_correspondences
-from .rigid import RigidShape, align_pairs, pair_correspondences, rigid_shape
-from .rigid import _match_samples as _match_sample_points
+from .rigid import (
+    RigidShape,
+    align_pairs,
+    nearest_vertices,
+    pair_correspondences,
+    rigid_shape,
+)
 from .upright import align_upright_pairs
 
 __all__ = [
@@ -455,7 +460,7 @@ def _match_upright(data, pairs, out, dist, m, c, round_trip, options):
     for p, (i, j) in enumerate(map(tuple, pairs.tolist())):
         src, dst = shapes[i], shapes[j]
         for k, al in enumerate(als[(i, j)][:c]):
-            img, _ = _match_sample_points(dst, al.apply(src.sample_points), max_distance, False)
+            img = nearest_vertices(dst, al.apply(src.sample_points), max_distance=max_distance)
             cols = slice(k * m, k * m + img.size)
             back = als[(j, i)] if round_trip is not None else []
             if k < len(back):

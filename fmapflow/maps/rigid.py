@@ -86,6 +86,7 @@ __all__ = [
     "align_pair_candidates",
     "pair_correspondences",
     "rigid_correspondences",
+    "nearest_vertices",
 ]
 
 log = get_logger(__name__)
@@ -1220,15 +1221,37 @@ def align_pair(src: RigidShape, dst: RigidShape, **options) -> Alignment:
 # --------------------------------------------------------------------------------------
 
 
-def _match_samples(dst: RigidShape, y: np.ndarray, max_distance, want_dist):
-    dist, ids = dst.vertex_tree.query(y)
+def nearest_vertices(
+    dst: RigidShape, points: np.ndarray, *, max_distance: float | None = None,
+    return_distance: bool = False,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """Nearest vertex of ``dst`` to every point (``dst``'s normalized frame).
+
+    Parameters
+    ----------
+    dst : RigidShape
+    points : ndarray, shape (n, 3)
+        Mapped source samples, in ``dst``'s normalized frame.
+    max_distance : float, optional
+        Points farther than this from the surface (target RMS radii) get ``-1``.
+    return_distance : bool
+        Also return the distances to the surface (to the nearer of the vertices and the
+        surface sample).
+
+    Returns
+    -------
+    ids : ndarray of int64, shape (n,)
+    distance : ndarray, shape (n,)
+        Only with ``return_distance``.
+    """
+    dist, ids = dst.vertex_tree.query(points)
     ids = ids.astype(np.int64)
-    if max_distance is not None or want_dist:
+    if max_distance is not None or return_distance:
         # vertices are sparse on large flat faces: the surface sample fills them in
-        dist = np.minimum(dist, dst.tree.query(y)[0])
+        dist = np.minimum(dist, dst.tree.query(points)[0])
     if max_distance is not None:
         ids[dist > max_distance] = -1
-    return ids, dist
+    return (ids, dist) if return_distance else ids
 
 
 def rigid_correspondences(
@@ -1266,8 +1289,8 @@ def rigid_correspondences(
     if alignment is None:
         alignment = align_pair(src, dst, **options)
     y = dst.normalize(alignment.apply(src.denormalize(src.sample_points)))
-    ids, dist = _match_samples(dst, y, max_distance, return_distance)
-    return (ids, dist) if return_distance else ids
+    return nearest_vertices(dst, y, max_distance=max_distance,
+                            return_distance=return_distance)
 
 
 def pair_correspondences(
@@ -1321,7 +1344,7 @@ def pair_correspondences(
         good = np.isfinite(y[:, 0])
         ids = np.full(len(y), -1, dtype=np.int64)
         if good.any():
-            ids[good], _ = _match_samples(dst, y[good], max_distance, False)
+            ids[good] = nearest_vertices(dst, y[good], max_distance=max_distance)
         for p, chunk in zip(rows, np.split(ids, np.cumsum([len(v) for v in ys])[:-1]),
                             strict=True):
             out[p] = chunk
