@@ -622,9 +622,9 @@ def align_upright_pairs(
     starts of ``batch_size`` pairs at once with the voxel-grid nearest points of the rigid
     matcher (error up to about a voxel) instead of k-d trees, and the warp's bounded
     least squares solved in closed form where the bound is inactive.  The coarse stage
-    uses 128 points (the reference 256): as accurate on COSEG, in a quarter less time.  14 ms per pair with
-    the defaults against 89 ms for :func:`align_upright`, with the same accuracy
-    (``benchmarks/bench_upright.py``).
+    uses 128 points (the reference 256): as accurate on COSEG, in a quarter less time.
+    14 ms per pair with the defaults against 89 ms for :func:`align_upright`, with the
+    same accuracy (``benchmarks/bench_upright.py``).
 
     Parameters
     ----------
