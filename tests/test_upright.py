@@ -250,3 +250,21 @@ def test_batched_alignment_agrees_with_the_reference(chair_and_bar_chair):
     assert np.median(np.linalg.norm(back - src.sample_points, axis=1)) < 0.05
     with pytest.raises(ValueError, match="mode"):
         align_upright_pairs([src, dst], np.array([[0, 1]]), mode="exact")
+
+
+def test_a_flat_shape_gets_finite_alignments_both_ways():
+    """A shape without height (a panel lying on the floor) must not divide by zero."""
+    import warnings
+
+    m = trimesh.creation.box(extents=(1.0, 0.0, 1.0))
+    v, f = trimesh.remesh.subdivide_to_size(m.vertices, m.faces, max_edge=0.05)
+    flat = rigid_shape(shape_from_arrays(v, f, shape_id="flat"), seed=0)
+    g = generate_shape("chairs", 0, seed=0)
+    chair = rigid_shape(shape_from_arrays(g.vertices, g.faces, shape_id="chair"), seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no 0/0 anywhere
+        fast = align_upright_pairs([flat, chair], np.array([[0, 1], [1, 0]]))
+        ref = [align_upright(flat, chair)[0], align_upright(chair, flat)[0]]
+    for al in [a[0] for a in fast] + ref:
+        assert np.isfinite(al.residual) and np.all(np.isfinite(al.warp.values))
+        assert np.all(al.warp.slopes >= 0.05 - 1e-9)

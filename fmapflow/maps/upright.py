@@ -192,12 +192,24 @@ def support_heights(
     return np.asarray(out)
 
 
-def _start_warp(lo, hi, ys, yt, lo_t, hi_t, n_knots) -> HeightWarp:
+#: Least height span of a warp's knots (normalized frame: RMS radius 1): a flat shape
+#: (a rug, a panel lying down) gets well-defined knots instead of a division by zero.
+_MIN_SPAN = 1e-3
+
+
+def _height_range(points: np.ndarray, up: int) -> tuple[float, float]:
+    lo, hi = float(points[:, up].min()), float(points[:, up].max())
+    return lo, max(hi, lo + _MIN_SPAN)
+
+
+def _start_warp(lo, hi, ys, yt, lo_t, hi_t, n_knots, min_slope=0.05) -> HeightWarp:
     knots = np.linspace(lo, hi, n_knots + 1)
     if ys is None:  # ends: floor onto floor, top onto top
-        return HeightWarp(knots, lo_t + (knots - lo) * (hi_t - lo_t) / (hi - lo))
-    slope = (yt - lo_t) / max(ys - lo, 1e-9 * (hi - lo))
-    return HeightWarp(knots, lo_t + (knots - lo) * slope)
+        slope = (hi_t - lo_t) / (hi - lo)
+    else:  # floor onto floor, support onto support
+        slope = (yt - lo_t) / max(ys - lo, 1e-9 * (hi - lo))
+    # a flat target, or a support at floor level: no fold, no zero slope
+    return HeightWarp(knots, lo_t + (knots - lo) * max(slope, min_slope))
 
 
 def _fit_horizontal(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
@@ -372,8 +384,8 @@ def align_upright(
     X, NX = src.points[:n], src.normals[:n]
     Y, NY = dst.points[:n], dst.normals[:n]
     h = _horizontal(up)
-    lo, hi = float(X[:, up].min()), float(X[:, up].max())
-    lo_t, hi_t = float(Y[:, up].min()), float(Y[:, up].max())
+    lo, hi = _height_range(X, up)
+    lo_t, hi_t = _height_range(Y, up)
     sup_s = support_heights(X, NX, up=up, count=n_support)
     sup_t = support_heights(Y, NY, up=up, count=n_support)
     starts = [(f"support:{a}/{b}", ys, yt) for a, ys in enumerate(sup_s)
@@ -594,8 +606,8 @@ def _pair_starts(st: _Stack, a: int, b: int, n: int, up: int, n_knots: int, n_su
     h = _horizontal(up)
     X, NX = st.points3[a, :n], st.normals3[a, :n]
     Y, NY = st.points3[b, :n], st.normals3[b, :n]
-    lo, hi = float(X[:, up].min()), float(X[:, up].max())
-    lo_t, hi_t = float(Y[:, up].min()), float(Y[:, up].max())
+    lo, hi = _height_range(X, up)
+    lo_t, hi_t = _height_range(Y, up)
     scale = float(np.ptp(Y[:, h], axis=0).mean() / max(np.ptp(X[:, h], axis=0).mean(), 1e-12))
     shift = Y[:, h].mean(axis=0) - scale * X[:, h].mean(axis=0)
     starts = [(f"support:{p}/{q}", ys, yt)
