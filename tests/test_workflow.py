@@ -284,19 +284,15 @@ def test_scheduler_options_are_validated(tmp_path, chairs):
                        scheduler_file=str(tmp_path / "missing.json"))
 
 
-def test_hierarchy_is_close_to_the_single_level_solve(finished, client, chairs, tmp_path):
-    """Where both are feasible, two levels give maps about as good as one level."""
+def _truth_pairs(chairs: Path, ids: list[str], count: int, seed: int = 7):
+    """``count`` random ordered shape pairs (a, b) of the generated collection, with 80
+    random vertices of a that have a counterpart on b, their true images, and b's mesh."""
     from fmapflow.geometry import load_shape
     from fmapflow.synth.chairs import true_correspondence
     from fmapflow.synth.collection import load_truth
 
-    single = tmp_path / "single.zarr"
-    run_collection(chairs / "shapes", single, config=replace(CFG, levels=1), client=client)
-    ids = RunStore(single).meta["shapes"]["ids"]
-    rng = np.random.default_rng(7)
-    hits = {"single": [], "hierarchy": []}
-    agree = []
-    for _ in range(16):
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
         a, b = (ids[k] for k in rng.choice(len(ids), 2, replace=False))
         mesh = load_shape(chairs / "shapes" / f"{b}.obj")
         verts = rng.choice(load_shape(chairs / "shapes" / f"{a}.obj").n_vertices, 80,
@@ -304,10 +300,21 @@ def test_hierarchy_is_close_to_the_single_level_solve(finished, client, chairs, 
         true = true_correspondence(load_truth(chairs / "truth" / f"{a}.npz"),
                                    load_truth(chairs / "truth" / f"{b}.npz"), vertices=verts)
         ok = true >= 0
+        yield a, b, mesh, verts[ok], true[ok]
+
+
+def test_hierarchy_is_close_to_the_single_level_solve(finished, client, chairs, tmp_path):
+    """Where both are feasible, two levels give maps about as good as one level."""
+    single = tmp_path / "single.zarr"
+    run_collection(chairs / "shapes", single, config=replace(CFG, levels=1), client=client)
+    ids = RunStore(single).meta["shapes"]["ids"]
+    hits = {"single": [], "hierarchy": []}
+    agree = []
+    for a, b, mesh, verts, true in _truth_pairs(chairs, ids, 16):
         imgs = {}
         for name, store in (("single", single), ("hierarchy", finished[0])):
-            imgs[name] = transfer_vertices(store, a, b, verts[ok])
-            err = np.linalg.norm(mesh.vertices[imgs[name]] - mesh.vertices[true[ok]], axis=1)
+            imgs[name] = transfer_vertices(store, a, b, verts)
+            err = np.linalg.norm(mesh.vertices[imgs[name]] - mesh.vertices[true], axis=1)
             hits[name].append(err / np.sqrt(mesh.area) <= 0.10)
         gap = np.linalg.norm(mesh.vertices[imgs["single"]] - mesh.vertices[imgs["hierarchy"]],
                              axis=1) / np.sqrt(mesh.area)
@@ -398,10 +405,6 @@ def test_embedded_cluster_is_loopback_and_without_dashboard_takes_no_fixed_port(
 def test_upright_matcher_runs_two_levels(client, chairs, tmp_path):
     """``matcher="upright"``: the level-1 groups store their representatives' normals with
     the rigid data, and the hierarchy's maps are as good as the rigid matcher's."""
-    from fmapflow.geometry import load_shape
-    from fmapflow.synth.chairs import true_correspondence
-    from fmapflow.synth.collection import load_truth
-
     store = tmp_path / "upright.zarr"
     summary = run_collection(chairs / "shapes", store, config=replace(CFG, matcher="upright"),
                              client=client)
@@ -411,18 +414,9 @@ def test_upright_matcher_runs_two_levels(client, chairs, tmp_path):
     assert st.has("levels/1/0/rep_rigid_normals")
     normals = st.read("levels/1/0", "rep_rigid_normals")["rep_rigid_normals"]
     np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
-    ids = st.meta["shapes"]["ids"]
-    rng = np.random.default_rng(7)
     hits = []
-    for _ in range(12):
-        a, b = (ids[k] for k in rng.choice(len(ids), 2, replace=False))
-        mesh = load_shape(chairs / "shapes" / f"{b}.obj")
-        verts = rng.choice(load_shape(chairs / "shapes" / f"{a}.obj").n_vertices, 80,
-                           replace=False)
-        true = true_correspondence(load_truth(chairs / "truth" / f"{a}.npz"),
-                                   load_truth(chairs / "truth" / f"{b}.npz"), vertices=verts)
-        ok = true >= 0
-        img = transfer_vertices(store, a, b, verts[ok])
-        err = np.linalg.norm(mesh.vertices[img] - mesh.vertices[true[ok]], axis=1)
+    for a, b, mesh, verts, true in _truth_pairs(chairs, st.meta["shapes"]["ids"], 12):
+        img = transfer_vertices(store, a, b, verts)
+        err = np.linalg.norm(mesh.vertices[img] - mesh.vertices[true], axis=1)
         hits.append(err / np.sqrt(mesh.area) <= 0.10)
     assert float(np.mean(np.concatenate(hits))) > 0.6

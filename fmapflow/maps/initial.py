@@ -406,17 +406,21 @@ def _match_spectral(data, pairs, out, dist, m, c, round_trip, options):
             out[p, cols] = img
 
 
+def _with_reverse(pairs: np.ndarray, round_trip) -> np.ndarray:
+    """``pairs``, followed by the reverse pairs it lacks when the round trip needs them."""
+    if round_trip is None:
+        return pairs
+    have = {(int(a), int(b)) for a, b in pairs}
+    extra = sorted({(b, a) for a, b in have if (b, a) not in have})
+    return np.concatenate([pairs, np.array(extra, dtype=np.int64)]) if extra else pairs
+
+
 def _match_rigid(data, pairs, out, dist, m, c, round_trip, options):
     options = dict(options)
     max_distance = options.pop("max_distance", None)
     options.pop("k", None)
     shapes = [d.rigid for d in data]
-    need = pairs
-    if round_trip is not None:
-        have = {(int(a), int(b)) for a, b in pairs}
-        extra = [(int(b), int(a)) for a, b in pairs if (int(b), int(a)) not in have]
-        if extra:
-            need = np.concatenate([pairs, np.array(sorted(set(extra)), dtype=np.int64)])
+    need = _with_reverse(pairs, round_trip)
     al = align_pairs(shapes, need, k=c, **options)
     row = {(int(a), int(b)): r for r, (a, b) in enumerate(need)}
     P = len(pairs)
@@ -448,15 +452,12 @@ def _match_upright(data, pairs, out, dist, m, c, round_trip, options):
     max_distance = options.pop("max_distance", None)
     options.pop("k", None)
     shapes = [d.rigid for d in data]
-    need = [tuple(p) for p in pairs.tolist()]
-    if round_trip is not None:
-        have = set(need)
-        need += sorted({(b, a) for a, b in have if (b, a) not in have})
+    need = _with_reverse(pairs, round_trip)
     try:
-        found = align_upright_pairs(shapes, np.array(need, dtype=np.int64), k=c, **options)
+        found = align_upright_pairs(shapes, need, k=c, **options)
     except ValueError as exc:
         raise InputError(str(exc)) from None
-    als = dict(zip(need, found, strict=True))
+    als = dict(zip(map(tuple, need.tolist()), found, strict=True))
     for p, (i, j) in enumerate(map(tuple, pairs.tolist())):
         src, dst = shapes[i], shapes[j]
         for k, al in enumerate(als[(i, j)][:c]):
