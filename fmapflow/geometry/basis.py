@@ -33,9 +33,9 @@ from scipy.sparse.csgraph import connected_components, reverse_cuthill_mckee
 from scipy.sparse.linalg import ArpackError, ArpackNoConvergence, LinearOperator, eigsh, splu
 from scipy.spatial import cKDTree
 
-from ..errors import ShapeError, SolverError
+from ..errors import InputError, ShapeError, SolverError
 from .laplacian import cotan_laplacian, knn_graph_laplacian
-from .mesh import Shape
+from .mesh import Shape, shape_from_arrays
 from .sampling import sample_in_faces, surface_sample
 
 __all__ = [
@@ -476,7 +476,7 @@ def _budget_basis(
 
 
 def compute_basis(
-    shape: Shape,
+    shape: Shape | trimesh.Trimesh,
     *,
     k: int = 30,
     method: str = "auto",
@@ -490,7 +490,10 @@ def compute_basis(
 
     Parameters
     ----------
-    shape : Shape
+    shape : Shape or trimesh.Trimesh
+        A trimesh is first converted with :func:`~fmapflow.geometry.shape_from_arrays`, as
+        :func:`~fmapflow.geometry.load_shape` does (id ``"trimesh"``; degenerate faces and
+        unreferenced vertices are dropped).
     k : int
         Number of eigenfunctions (the paper's K = 30).  Shapes with fewer points get fewer.
     method : {"auto", "cotan", "knn"}
@@ -528,8 +531,20 @@ def compute_basis(
     Raises
     ------
     ShapeError
-        If the eigen-decomposition fails or the mesh has isolated vertices (cotan).
+        If the eigen-decomposition fails or the mesh has isolated vertices (cotan), or a
+        trimesh fails the checks of :func:`~fmapflow.geometry.shape_from_arrays`.
+    InputError
+        If ``shape`` is neither a Shape nor a trimesh.Trimesh.
     """
+    if isinstance(shape, trimesh.Trimesh):
+        shape = shape_from_arrays(
+            np.asarray(shape.vertices), np.asarray(shape.faces), shape_id="trimesh"
+        )
+    elif not isinstance(shape, Shape):
+        raise InputError(
+            f"compute_basis needs a fmapflow Shape or a trimesh.Trimesh, "
+            f"got {type(shape).__module__}.{type(shape).__qualname__}"
+        )
     if method == "auto":
         method = choose_method(shape)
     if method not in ("cotan", "knn"):

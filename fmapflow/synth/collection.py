@@ -59,6 +59,7 @@ from .chairs import (
     GeneratedShape,
     canonical_family,
     family_of,
+    generate_shape,
     sample_params,
     shape_from_params,
     shape_id,
@@ -175,8 +176,6 @@ def iter_shapes(
 
     ``options`` go to :func:`fmapflow.synth.chairs.generate_shape`.
     """
-    from .chairs import generate_shape
-
     _check_range(start, count)
     for index in range(start, start + count):
         yield generate_shape(family, index, seed=seed, **options)
@@ -403,33 +402,17 @@ def write_collection(
     family = canonical_family(family)
     _check_range(start, count)
     seed = int(seed)
-    options = {
+    generator = {
+        "version": GENERATOR_VERSION,
+        "seed": seed,
         "yaw_jitter_deg": float(yaw_jitter_deg),
         "scale_range": [float(scale_range[0]), float(scale_range[1])],
         "edge_length": None if edge_length is None else float(edge_length),
     }
-    generator = {"version": GENERATOR_VERSION, "seed": seed, **options}
     out = Path(out_dir)
-    for sub in ("shapes", "labels", "truth"):
-        (out / sub).mkdir(parents=True, exist_ok=True)
-    _atomic_write(out / "labels.json", json.dumps(labels_document(), indent=1) + "\n")
-
-    current = read_manifest(out)
-    replace = False
-    known: dict[str, Any] = {}
-    if current is not None and current.get("generator") != generator:
-        if not overwrite:
-            raise InputError(
-                f"{out / 'manifest.json'}: folder holds shapes of generator settings "
-                f"{current.get('generator')}, not {generator}; use another folder or overwrite"
-            )
-        log.warning("%s: replacing a manifest of other generator settings", out)
-        replace = True
-    elif current is not None:
-        known = current.get("shapes", {})
-
-    gen_kwargs = {"yaw_jitter_deg": options["yaw_jitter_deg"],
-                  "scale_range": tuple(options["scale_range"])}
+    known, replace = _prepare_folder(out, generator, overwrite=overwrite)
+    gen_kwargs = {"yaw_jitter_deg": generator["yaw_jitter_deg"],
+                  "scale_range": tuple(generator["scale_range"])}
     t0 = time.perf_counter()
     entries: dict[str, Any] = {}
     styles: Counter[str] = Counter()
@@ -438,14 +421,14 @@ def write_collection(
         for n, index in enumerate(range(start, start + count), 1):
             sid = shape_id(family, index, seed=seed)
             fam = family_of(family, index, seed=seed)
-            if not overwrite and is_complete(out, sid) and _same_generator(
+            skip = not overwrite and is_complete(out, sid) and _same_generator(
                 out, sid, known, generator
-            ):
-                params_pose = sample_params(fam, index, seed=seed, **gen_kwargs)
-                entries[sid] = _entry(params_pose, sid, index)
+            )
+            params, pose = sample_params(fam, index, seed=seed, **gen_kwargs)
+            if skip:
+                entries[sid] = _entry((params, pose), sid, index)
                 skipped += 1
             else:
-                params, pose = sample_params(fam, index, seed=seed, **gen_kwargs)
                 shape = shape_from_params(
                     params, pose=pose, edge_length=edge_length, name=sid, index=index,
                     seed=seed,
@@ -466,6 +449,33 @@ def write_collection(
     )
     log.debug("%s", summary)  # the caller (CLI) reports it
     return summary
+
+
+def _prepare_folder(out: Path, generator: dict, *, overwrite: bool) -> tuple[dict, bool]:
+    """Create the folder layout and ``labels.json``; check the existing manifest.
+
+    Returns
+    -------
+    known : dict
+        Manifest entries of the shapes already written with these generator settings.
+    replace : bool
+        True iff the manifest of other settings is to be replaced (only with ``overwrite``).
+    """
+    for sub in ("shapes", "labels", "truth"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    _atomic_write(out / "labels.json", json.dumps(labels_document(), indent=1) + "\n")
+    current = read_manifest(out)
+    if current is None:
+        return {}, False
+    if current.get("generator") != generator:
+        if not overwrite:
+            raise InputError(
+                f"{out / 'manifest.json'}: folder holds shapes of generator settings "
+                f"{current.get('generator')}, not {generator}; use another folder or overwrite"
+            )
+        log.warning("%s: replacing a manifest of other generator settings", out)
+        return {}, True
+    return current.get("shapes", {}), False
 
 
 def _same_generator(out: Path, sid: str, known: dict, generator: dict) -> bool:

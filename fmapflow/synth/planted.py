@@ -97,8 +97,21 @@ def planted_network(
     rng = np.random.default_rng(seed)
     N, L = int(n_shapes), int(latent_dim)
     ks = np.broadcast_to(np.asarray(basis_size, dtype=np.int64), (N,)).copy()
-    K = int(ks.max())
+    # the draws happen in this order: support, latent maps, pair graph, correspondences
+    support = _sample_support(rng, ks, L, presence)
+    Y = _sample_latent_maps(rng, support, ks, row_scale_spread)
+    pair_arr = _pair_graph(rng, pairs, N, degree)
+    Cs, Ds, outl = _sample_correspondences(rng, Y, ks, pair_arr, int(n_corr), outlier_fraction)
+    corr = PairCorrespondences.from_arrays(pair_arr, Cs, Ds, basis_sizes=ks, source="planted")
+    return PlantedNetwork(corr=corr, Y=Y, support=support, outliers=outl)
 
+
+def _sample_support(
+    rng: np.random.Generator, ks: np.ndarray, L: int, presence: float
+) -> np.ndarray:
+    """``support[i, l]``: latent function l present on shape i (at most K_i per shape, at
+    least one per shape, every function on at least two shapes)."""
+    N = len(ks)
     support = rng.random((N, L)) < presence
     for i in range(N):
         on = np.flatnonzero(support[i])
@@ -112,8 +125,15 @@ def planted_network(
             if cand.size == 0:
                 raise ValueError("latent_dim too large for the basis sizes")
             support[rng.choice(cand), l] = True
+    return support
 
-    Y = np.zeros((N, L, K))
+
+def _sample_latent_maps(
+    rng: np.random.Generator, support: np.ndarray, ks: np.ndarray, row_scale_spread: float
+) -> np.ndarray:
+    """True latent maps Y (N, L, K): orthonormal rows on the support, zero elsewhere."""
+    N, L = support.shape
+    Y = np.zeros((N, L, int(ks.max())))
     for i in range(N):
         on = np.flatnonzero(support[i])
         # Orthonormal rows: the first |S_i| rows of a random orthogonal K_i x K_i matrix.
@@ -122,24 +142,38 @@ def planted_network(
         if row_scale_spread > 0:
             rows = rows * np.exp(row_scale_spread * rng.standard_normal(on.size))[:, None]
         Y[i, on, : ks[i]] = rows
+    return Y
 
-    if isinstance(pairs, str):
-        if pairs == "complete":
-            pair_arr = np.array([(i, j) for i in range(N) for j in range(N) if i != j])
-        elif pairs == "knn":
-            und = {(i, (i + 1) % N) for i in range(N)} if N > 2 else {(0, 1)}
-            for i in range(N):
-                for j in rng.choice(N, size=min(degree, N - 1), replace=False):
-                    if j != i:
-                        und.add((min(i, j), max(i, j)))
-            und = {tuple(sorted(e)) for e in und}
-            pair_arr = np.array(sorted({e for a, b in und for e in ((a, b), (b, a))}))
-        else:
-            raise ValueError(f"unknown pair graph {pairs!r}")
-    else:
-        pair_arr = np.asarray(pairs, dtype=np.int64)
 
-    P, m = len(pair_arr), int(n_corr)
+def _pair_graph(
+    rng: np.random.Generator, pairs: str | np.ndarray, N: int, degree: int
+) -> np.ndarray:
+    """Ordered pairs (P, 2) of the pair graph (see :func:`planted_network`)."""
+    if not isinstance(pairs, str):
+        return np.asarray(pairs, dtype=np.int64)
+    if pairs == "complete":
+        return np.array([(i, j) for i in range(N) for j in range(N) if i != j])
+    if pairs != "knn":
+        raise ValueError(f"unknown pair graph {pairs!r}")
+    und = {(i, (i + 1) % N) for i in range(N)} if N > 2 else {(0, 1)}
+    for i in range(N):
+        for j in rng.choice(N, size=min(degree, N - 1), replace=False):
+            if j != i:
+                und.add((min(i, j), max(i, j)))
+    und = {tuple(sorted(e)) for e in und}
+    return np.array(sorted({e for a, b in und for e in ((a, b), (b, a))}))
+
+
+def _sample_correspondences(
+    rng: np.random.Generator,
+    Y: np.ndarray,
+    ks: np.ndarray,
+    pair_arr: np.ndarray,
+    m: int,
+    outlier_fraction: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Normalized correspondences C, D (P, K, m) of every pair, and the outlier mask (P, m)."""
+    P, K = len(pair_arr), Y.shape[2]
     Cs = np.zeros((P, K, m))
     Ds = np.zeros((P, K, m))
     outl = np.zeros((P, m), dtype=bool)
@@ -158,5 +192,4 @@ def planted_network(
         C, D = normalize_correspondences(C, D)
         Cs[p, :Ki] = C
         Ds[p, :Kj] = D
-    corr = PairCorrespondences.from_arrays(pair_arr, Cs, Ds, basis_sizes=ks, source="planted")
-    return PlantedNetwork(corr=corr, Y=Y, support=support, outliers=outl)
+    return Cs, Ds, outl
