@@ -62,7 +62,7 @@ def parse_assignments(items: list[str]) -> dict:
 
 def child(args: argparse.Namespace) -> None:
     """One run (called in a subprocess): run, sum the level-1 breakdown, score."""
-    from fmapflow.workflow.evaluate import score_generated
+    from fmapflow.demos import score_generated
     from fmapflow.workflow.run import connect, run_collection
     from fmapflow.workflow.store import RunStore
 

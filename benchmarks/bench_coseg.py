@@ -61,8 +61,8 @@ from fmapflow.apps.coseg import cosegment  # noqa: E402
 from fmapflow.apps.coseg_io import shape_coseg_inputs  # noqa: E402
 from fmapflow.evaluation.datasets import read_seg  # noqa: E402
 from fmapflow.evaluation.metrics import coseg_accuracy, coseg_label_matching  # noqa: E402
-from fmapflow.workflow.access import open_network  # noqa: E402
-from fmapflow.workflow.store import RunStore  # noqa: E402
+from fmapflow.maps.registry import matcher_names  # noqa: E402
+from fmapflow.workflow.stored import open_store  # noqa: E402
 
 METHODS = ["refined", "refined-exclusive", "subspaces"]  # set from --methods
 
@@ -74,7 +74,7 @@ METHODS = ["refined", "refined-exclusive", "subspaces"]  # set from --methods
 
 def _finished(store: Path) -> bool:
     try:
-        open_network(RunStore(store), verify=False)
+        open_store(store).network  # noqa: B018 - raises when the run is unfinished
     except Exception:  # noqa: BLE001 - any failure means "build it"
         return False
     return True
@@ -98,8 +98,8 @@ def build_network(input_dir: Path, store: Path, *, extra: list[str], build: bool
 
 def load_inputs(store: Path) -> tuple:
     """(net, ids, inputs, seconds) of a finished store."""
-    st = RunStore(store)
-    net = open_network(st, verify=False)
+    st = open_store(store)
+    net = st.network
     ids = [str(s) for s in net.shape_ids]
     t0 = time.perf_counter()
     inputs = [shape_coseg_inputs(st, sid) for sid in ids]
@@ -325,11 +325,11 @@ def main(argv=None) -> int:
     p.add_argument("--skip", nargs="*", default=[],
                    choices=["coseg_chairs", "generated", "shrec07"])
     p.add_argument("--matchers", nargs="+", default=["upright", "rigid", "auto"],
-                   choices=["auto", "rigid", "spectral", "upright"],
+                   choices=["auto", *matcher_names()],
                    help="matchers of the coseg_chairs networks (default upright, rigid and "
                    "auto)")
     p.add_argument("--gen-matchers", nargs="+", default=["rigid", "upright"],
-                   choices=["auto", "rigid", "spectral", "upright"],
+                   choices=["auto", *matcher_names()],
                    help="matchers of the generated chairs' networks (default rigid, upright)")
     p.add_argument("--gen-count", type=int, default=24)
     p.add_argument("--gen-seed", type=int, default=0)

@@ -43,9 +43,10 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from fmapflow.config import Config  # noqa: E402
+from fmapflow.demos import score_generated  # noqa: E402
 from fmapflow.log import configure  # noqa: E402
+from fmapflow.maps.registry import matcher_names  # noqa: E402
 from fmapflow.synth.collection import write_collection  # noqa: E402
-from fmapflow.workflow.evaluate import score_generated  # noqa: E402
 from fmapflow.workflow.run import connect, run_collection  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
@@ -126,7 +127,7 @@ def main() -> None:
     ap.add_argument("--pair-knn", type=int, default=10,
                     help="level-1 pair graph (default 10; 0 = all ordered pairs)")
     ap.add_argument("--latent-knn", type=int, default=10)
-    ap.add_argument("--matcher", default="auto", choices=["auto", "rigid", "spectral", "upright"],
+    ap.add_argument("--matcher", default="auto", choices=["auto", *matcher_names()],
                     help="initial correspondences (default auto: rigid on the generated soups)")
     ap.add_argument("--memory-limit", default="2GiB", help="per worker (default 2GiB)")
     ap.add_argument("--work", default="/tmp/fmapflow-bench", help="collections and stores")

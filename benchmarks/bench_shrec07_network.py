@@ -184,7 +184,7 @@ def fmap_points(X, shapes, trees, i, j, verts):
 
 def zoomout_points(X, shapes, i, j, verts, k_end=60):
     """ZoomOut (K 30 -> k_end) of X_ij on the matcher's refinement points, then look-up."""
-    src, dst = shapes[i]["md"].spectral, shapes[j]["md"].spectral
+    src, dst = shapes[i]["md"].payload, shapes[j]["md"].payload
     P0 = np.asarray(X).T  # pull-back (K_i, K_j) of the push-forward X_ij
     P, sub_map = zoomout(P0, dst.sub_evecs, src.sub_evecs, k_end=k_end, step=10,
                          weights_tgt=src.sub_weights)
@@ -304,10 +304,10 @@ def shrec_class(name, root, cache, args, pyfm_ok):
     t0 = time.perf_counter()
     primary = {}
     for i, j in pairs:
-        primary[(i, j)] = sm.match_pair(data[i].spectral, data[j].spectral)[0]
+        primary[(i, j)] = sm.match_pair(data[i].payload, data[j].payload)[0]
     t_match = time.perf_counter() - t0
     for i, j in pairs:
-        pred = sm.map_vertices(primary[(i, j)], data[i].spectral, data[j].spectral, points[i])
+        pred = sm.map_vertices(primary[(i, j)], data[i].payload, data[j].payload, points[i])
         errs["initial"].append(err(j, pred, i))
 
     entry = {"n_shapes": N, "n_pairs": len(pairs), "n_points": int(cls.n_points),

@@ -97,7 +97,7 @@ def bench_coseg(data: Path) -> dict:
         print(f"coseg_chairs {matcher:8s} label agreement {np.nanmean(agree):.3f}  "
               f"{1e3 * sec / len(pairs):.1f} ms/pair", flush=True)
     # the per-pair reference implementation (k-d trees, lsq_linear) of the same model
-    rig = [prepare_matching(s, m, matcher="upright", seed=0).rigid
+    rig = [prepare_matching(s, m, matcher="upright", seed=0).payload
            for s, m in zip(shapes, samples, strict=True)]
     t0 = time.perf_counter()
     als = [align_upright(rig[i], rig[j])[0] for i, j in pairs]

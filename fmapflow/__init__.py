@@ -6,9 +6,13 @@ Large Shape Collections* (ACM TOG 33(4)).  Layers, each importing only from thos
 ``fmapflow.geometry``  meshes, bases (paper 2.1), samples, D2
 ``fmapflow.maps``      functional correspondences, pairwise initial maps, point maps
 ``fmapflow.network``   recovery (7), latent bases (8)-(9), (12), grouping, :class:`MapNetwork`
-``fmapflow.workflow``  the Zarr run store, the Dask driver (multi-level, resumable), access
+``fmapflow.workflow``  the Zarr run store (schema, :func:`open_store`), the Dask driver
+``fmapflow.apps``      co-segmentation (14)-(17), shape differences (18)-(20)
+``fmapflow.demos``     the embedded demos and their scoring
 ``fmapflow.synth`` / ``fmapflow.evaluation``  generated collections, metrics, loaders
 """
+
+from importlib.metadata import PackageNotFoundError, version
 
 from .config import Config
 from .errors import FmapflowError, InputError, ShapeError, SolverError
@@ -21,9 +25,19 @@ from .network import (
     recover_maps,
     solve_network,
 )
-from .workflow import open_network, run_collection, run_status, transfer_vertices
+from .workflow import (
+    StoredNetwork,
+    open_network,
+    open_store,
+    run_collection,
+    run_status,
+    transfer_vertices,
+)
 
-__version__ = "0.1.0"
+try:
+    __version__ = version("fmapflow")
+except PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0.0.0+unknown"
 
 __all__ = [
     "Basis",
@@ -36,6 +50,7 @@ __all__ = [
     "Shape",
     "ShapeError",
     "SolverError",
+    "StoredNetwork",
     "__version__",
     "compute_basis",
     "extract_latent",
@@ -43,6 +58,7 @@ __all__ = [
     "load_correspondences",
     "load_shape",
     "open_network",
+    "open_store",
     "recover_maps",
     "run_collection",
     "run_status",

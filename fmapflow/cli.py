@@ -12,8 +12,19 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from .errors import FmapflowError
+from .apps import explore
+from .apps.coseg_io import write_cosegmentation
+from .config import LATENT_GRAPHS, Config
+from .demos import run_demo, run_main_demo
+from .errors import FmapflowError, InputError
 from .log import configure, get_logger
+from .maps.registry import MATCHERS
+from .network.data import load_correspondences
+from .network.solve import solve_network
+from .synth.collection import write_collection
+from .workflow.access import run_status
+from .workflow.run import run_collection
+from .workflow.stored import open_store
 
 log = get_logger("fmapflow.cli")
 
@@ -37,8 +48,6 @@ Typical use:
 
 
 def _cmd_generate(args: argparse.Namespace) -> int:
-    from .synth.collection import write_collection
-
     summary = write_collection(
         args.out, family=args.family, count=args.count, seed=args.seed, start=args.start,
         overwrite=args.overwrite,
@@ -48,9 +57,6 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
 
 def _cmd_solve(args: argparse.Namespace) -> int:
-    from .network.data import load_correspondences
-    from .network.solve import solve_network
-
     corr = load_correspondences(args.input)
     log.info(
         "%s: %d shapes, %d ordered pairs, K=%d, m=%d", args.input, corr.n_shapes,
@@ -68,24 +74,23 @@ def _cmd_solve(args: argparse.Namespace) -> int:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     if args.oracle:
-        from .pipeline import run_demo
-
         summary = run_demo(
             args.out, count=args.count or 20, seed=args.seed, outlier_fraction=args.outliers,
             basis_size=args.basis_size, samples=args.samples,
         )
     else:
-        from .workflow.demo import run_main_demo
-
         summary = run_main_demo(args.out, count=args.count or 120, workers=args.workers,
                                 seed=args.seed)
     print(json.dumps(summary, indent=2))
     return 0
 
 
-def _config_from(args: argparse.Namespace):
-    from .config import Config
+def _D(name: str):
+    """The default of a :class:`~fmapflow.config.Config` field: defaults live there only."""
+    return Config.default(name)
 
+
+def _config_from(args: argparse.Namespace) -> Config:
     return Config(
         basis_size=args.basis_size, samples=args.samples, group_size=args.group_size,
         basis_points=args.basis_points or None, interlatent_pairs=args.interlatent_pairs,
@@ -96,8 +101,6 @@ def _config_from(args: argparse.Namespace):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .workflow.run import run_collection
-
     summary = run_collection(
         args.input, args.store, config=_config_from(args), workers=args.workers,
         scheduler=args.scheduler, scheduler_file=args.scheduler_file,
@@ -113,8 +116,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
-    from .workflow.access import run_status
-
     st = run_status(args.store, verify=args.verify)
     if args.json:
         print(json.dumps(st, indent=2))
@@ -139,9 +140,6 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 
 def _cmd_transfer(args: argparse.Namespace) -> int:
-    from .errors import InputError
-    from .workflow.access import transfer_vertices
-
     if (args.vertices is None) == (args.vertices_file is None):
         raise InputError("give exactly one of --vertices and --vertices-file")
     if args.vertices is not None:
@@ -159,14 +157,12 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
             raise InputError(f"{where}: item {k + 1} ({tok!r}) is not a vertex id") from None
     if not ids:
         raise InputError(f"{where}: no vertex ids")
-    out = transfer_vertices(args.store, args.source, args.target, ids)
+    out = open_store(args.store).transfer(args.source, args.target, ids)
     sys.stdout.write("".join(f"{int(v)}\n" for v in out))
     return 0
 
 
 def _id_list(text: str | None, where: str) -> list[int] | None:
-    from .errors import InputError
-
     if text is None:
         return None
     ids = []
@@ -181,8 +177,6 @@ def _id_list(text: str | None, where: str) -> list[int] | None:
 
 
 def _region_from(args: argparse.Namespace) -> dict:
-    from .errors import InputError
-
     given = [n for n in ("faces", "vertices", "part") if getattr(args, n) is not None]
     if len(given) > 1:
         raise InputError("give at most one of --faces, --vertices and --part")
@@ -194,8 +188,6 @@ def _region_from(args: argparse.Namespace) -> dict:
 
 
 def _cmd_explore(args: argparse.Namespace) -> int:
-    from .apps import explore
-
     plot = not args.no_plot
     if args.action == "retrieve":
         res = explore.write_retrieval(args.store, args.query, _region_from(args), top=args.top,
@@ -222,8 +214,6 @@ def _cmd_explore(args: argparse.Namespace) -> int:
 
 
 def _cmd_coseg(args: argparse.Namespace) -> int:
-    from .apps.coseg_io import write_cosegmentation
-
     res = write_cosegmentation(args.store, out=args.out, threshold=args.threshold,
                                smoothness=args.smoothness, shapes=args.shapes,
                                plot=not args.no_plot, method=args.method,
@@ -239,16 +229,8 @@ def _cmd_coseg(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="fmapflow", description=DESCRIPTION,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--version", action="version", version=f"fmapflow {__version__}")
-    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
-    p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
-
+def _add_generate(sub) -> None:
+    """The ``generate`` command."""
     g = sub.add_parser(
         "generate", help="write a synthetic shape collection with ground truth",
         description="Write procedurally generated man-made shapes (polygon soups) with per-face "
@@ -265,6 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--overwrite", action="store_true", help="rewrite existing shapes")
     g.set_defaults(func=_cmd_generate)
 
+
+def _add_solve(sub) -> None:
+    """The ``solve`` command."""
     s = sub.add_parser(
         "solve", help="consistent maps from your own functional correspondences",
         description="Solve the single-level problem: low-rank recovery (7) then latent-basis "
@@ -279,12 +264,17 @@ def build_parser() -> argparse.ArgumentParser:
                    "(reference, small problems only)")
     s.add_argument("--lam", type=float, default=None,
                    help="weight of the L2,1 data term (default 1/sqrt(mean degree))")
-    s.add_argument("--sigma-cut", type=float, default=0.1,
-                   help="drop singular values below this fraction of the largest (9)")
-    s.add_argument("--mu", type=float, default=100.0, help="orthogonality weight in (8)")
+    s.add_argument("--sigma-cut", type=float, default=_D("sigma_cut"),
+                   help="drop singular values below this fraction of the largest (9) "
+                   "(default %(default)s)")
+    s.add_argument("--mu", type=float, default=_D("mu"),
+                   help="orthogonality weight in (8) (default %(default)s)")
     s.add_argument("--report", default=None, help="write solver statistics as JSON here")
     s.set_defaults(func=_cmd_solve)
 
+
+def _add_demo(sub) -> None:
+    """The ``demo`` command."""
     d = sub.add_parser(
         "demo", help="the main job on an embedded default collection",
         description="Generate a synthetic chair collection (if absent), run the multi-level "
@@ -304,10 +294,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="single-level demo on ground-truth correspondences with outliers")
     d.add_argument("--outliers", type=float, default=0.2,
                    help="--oracle: fraction of correspondences replaced by outliers (0.2)")
-    d.add_argument("--basis-size", type=int, default=30, help="K (default 30)")
-    d.add_argument("--samples", type=int, default=60, help="samples per shape (default 60)")
+    d.add_argument("--basis-size", type=int, default=_D("basis_size"),
+                   help="--oracle: K (default %(default)s)")
+    d.add_argument("--samples", type=int, default=_D("samples"),
+                   help="--oracle: samples per shape (default %(default)s)")
     d.set_defaults(func=_cmd_demo)
 
+
+def _add_run(sub) -> None:
+    """The ``run`` command."""
     r = sub.add_parser(
         "run", help="consistent maps for a folder of meshes (multi-level, on Dask, resumable)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -333,35 +328,37 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
     r.add_argument("--store", required=True, help="Zarr store to create or resume (a folder)")
     r.add_argument("--levels", type=int, default=None,
                    help="hierarchy depth (default: from the collection size; 1 = single-level)")
-    r.add_argument("--group-size", type=int, default=30, help="shapes per group (default 30)")
-    r.add_argument("--basis-size", type=int, default=30, help="K, basis functions (default 30)")
-    r.add_argument("--samples", type=int, default=60, help="samples per shape (default 60)")
-    r.add_argument("--basis-points", type=int, default=2000,
+    r.add_argument("--group-size", type=int, default=_D("group_size"),
+                   help="shapes per group (default %(default)s)")
+    r.add_argument("--basis-size", type=int, default=_D("basis_size"),
+                   help="K, basis functions (default %(default)s)")
+    r.add_argument("--samples", type=int, default=_D("samples"),
+                   help="samples per shape (default %(default)s)")
+    r.add_argument("--basis-points", type=int, default=_D("basis_points"),
                    help="point budget of a kNN basis (polygon soups, assemblies): its graph "
                    "is built on this many evenly spread surface samples and extended to the "
                    "vertices, so the cost does not grow with the mesh; 0 = every vertex is "
-                   "a graph node (default 2000)")
-    r.add_argument("--interlatent-pairs", type=int, default=60,
-                   help="shape pairs per latent-space pair in (12) (default 60)")
-    r.add_argument("--matcher", default="auto",
-                   choices=["auto", "rigid", "spectral", "upright"],
-                   help="initial correspondences: rigid alignment (man-made, soups), spectral "
-                   "(organic, near-isometric), upright (+Y-up furniture whose parts' "
-                   "proportions differ, e.g. stools and bar chairs among chairs: support "
-                   "surfaces aligned and heights warped; ~3x slower than rigid), auto "
-                   "(default: rigid or spectral from the meshes)")
-    r.add_argument("--latent-graph", default="knn", choices=["knn", "complete"],
+                   "a graph node (default %(default)s)")
+    r.add_argument("--interlatent-pairs", type=int, default=_D("interlatent_pairs"),
+                   help="shape pairs per latent-space pair in (12) (default %(default)s)")
+    r.add_argument("--matcher", default=_D("matcher"), choices=["auto", *MATCHERS],
+                   help="initial correspondences: "
+                   + "; ".join(f"{name}: {m.summary}" for name, m in MATCHERS.items())
+                   + "; auto: rigid or spectral from the meshes (default %(default)s)")
+    r.add_argument("--latent-graph", default=_D("latent_graph"), choices=LATENT_GRAPHS,
                    help="which latent-space pairs get an initial map at upper levels "
-                   "(default knn)")
-    r.add_argument("--latent-knn", type=int, default=10, help="k of that graph (default 10)")
-    r.add_argument("--pair-knn", type=int, default=0,
+                   "(default %(default)s)")
+    r.add_argument("--latent-knn", type=int, default=_D("latent_knn"),
+                   help="k of that graph (default %(default)s)")
+    r.add_argument("--pair-knn", type=int, default=_D("pair_knn"),
                    help="match each shape only with its k nearest group mates in D2 (both "
-                   "directions; 0 = all ordered pairs of a group, the default)")
+                   "directions; 0 = all ordered pairs of a group; default %(default)s)")
     r.add_argument("--correspondences", default=None,
                    help="your own point correspondences (CSV 'source_id,source_vertex,"
                    "target_id,target_vertex', 0-based file vertex ids, or the same as .npz): "
                    "the pairs they cover use them instead of automatic matching")
-    r.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    r.add_argument("--seed", type=int, default=_D("seed"),
+                   help="random seed (default %(default)s)")
     where = r.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, default=None,
                        help="workers of the embedded LocalCluster (default: one per core)")
@@ -374,6 +371,9 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
     r.add_argument("--summary", default=None, help="also write the run summary as JSON here")
     r.set_defaults(func=_cmd_run)
 
+
+def _add_status(sub) -> None:
+    """The ``status`` command."""
     t = sub.add_parser(
         "status", help="what a run has done, what is left, what failed and why",
         description="Report the stages of a run store: tasks done/total per stage, shapes set "
@@ -385,6 +385,9 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
                    help="also verify the checksum of every finished block (reads the store)")
     t.set_defaults(func=_cmd_status)
 
+
+def _add_transfer(sub) -> None:
+    """The ``transfer`` command."""
     x = sub.add_parser(
         "transfer", help="map vertices of one shape to another through the network",
         description="Print, one per line, the target vertex id (0-based, as in the target "
@@ -398,6 +401,9 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
     x.add_argument("--vertices-file", default=None, help="file with one source vertex id per line")
     x.set_defaults(func=_cmd_transfer)
 
+
+def _add_explore(sub) -> None:
+    """The ``explore`` command."""
     e = sub.add_parser(
         "explore", help="shape differences on a finished run: retrieval, interpolation, classes",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -471,6 +477,9 @@ without any of them the whole shape is used.
     measure_opt(ec)
     ec.set_defaults(func=_cmd_explore)
 
+
+def _add_coseg(sub) -> None:
+    """The ``coseg`` command."""
     c = sub.add_parser(
         "coseg", help="consistent co-segmentation of a finished run (paper section 5.1)",
         description="Group the latent functions of the network into consistent functional "
@@ -521,6 +530,19 @@ without any of them the whole shape is used.
                    help="heat-kernel smoothing of the face indicators (default 8)")
     c.add_argument("--no-plot", action="store_true", help="no coseg.png")
     c.set_defaults(func=_cmd_coseg)
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="fmapflow", description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--version", action="version", version=f"fmapflow {__version__}")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    for add in (_add_generate, _add_solve, _add_demo, _add_run, _add_status, _add_transfer,
+                _add_explore, _add_coseg):
+        add(sub)
     return p
 
 

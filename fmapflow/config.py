@@ -9,7 +9,13 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, fields
 
-__all__ = ["Config"]
+from .errors import InputError
+from .maps.registry import matcher_names
+
+__all__ = ["Config", "LATENT_GRAPHS"]
+
+#: Graphs of latent-space pairs at upper levels.
+LATENT_GRAPHS = ("knn", "complete")
 
 
 @dataclass(frozen=True)
@@ -43,10 +49,12 @@ class Config:
     levels : int or None
         Depth of the hierarchy (1 = single-level); None chooses it from the collection size
         (:func:`fmapflow.network.grouping.levels_for`).  Stored resolved.
-    matcher : {"auto", "rigid", "spectral", "upright"}
-        Pairwise initial correspondences (:mod:`fmapflow.maps.initial`); "auto" picks rigid
-        or spectral from the shapes; "upright" (:mod:`fmapflow.maps.upright`) is for +Y-up
-        collections whose parts' proportions differ.  Stored resolved.
+    matcher : str
+        A registered pairwise matcher (:func:`fmapflow.maps.registry.matcher_names`:
+        rigid, spectral, upright) or "auto", the policy
+        :data:`fmapflow.maps.registry.AUTO` (rigid or spectral from the shapes); "upright"
+        (:mod:`fmapflow.maps.upright`) is for +Y-up collections whose parts' proportions
+        differ.  Stored resolved.
     pair_knn : int
         Level-1 pair graph: each shape is matched to its ``pair_knn`` nearest group mates
         in D2 (both directions, the graph made connected); 0 = all ordered pairs (the
@@ -84,6 +92,22 @@ class Config:
     latent_graph: str = "knn"
     latent_knn: int = 10
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.matcher != "auto" and self.matcher not in matcher_names():
+            raise InputError(f"unknown matcher {self.matcher!r}: use auto or one of "
+                             f"{', '.join(matcher_names())}")
+        if self.latent_graph not in LATENT_GRAPHS:
+            raise InputError(f"unknown latent graph {self.latent_graph!r}: use "
+                             f"{' or '.join(LATENT_GRAPHS)}")
+
+    @classmethod
+    def default(cls, name: str):
+        """The default value of field ``name`` (the CLI's defaults come from here)."""
+        for f in fields(cls):
+            if f.name == name:
+                return f.default
+        raise KeyError(name)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)

@@ -33,7 +33,7 @@ class ShapeError(FmapflowError):
         super().__init__(f"{where}: {reason}")
 
 
-class InputError(FmapflowError):
+class InputError(FmapflowError, ValueError):
     """Malformed non-mesh input (correspondence files, manifests, options)."""
 
 

@@ -11,7 +11,7 @@ import pytest
 from fmapflow.cli import main
 from fmapflow.config import Config
 from fmapflow.evaluation.datasets import read_seg
-from fmapflow.geometry.mesh import _read_trimesh
+from fmapflow.geometry.mesh import read_trimesh
 from fmapflow.workflow.store import RunStore
 
 
@@ -48,7 +48,7 @@ def test_one_seg_per_shape_with_one_label_per_file_face(run, segmented):
     assert G == len(doc["parts"]) >= 2 and doc["method"] == "refined"
     for sid in ids:
         lab = read_seg(segmented / f"{sid}.seg")
-        n_file = len(_read_trimesh(coll / "shapes" / f"{sid}.obj").faces)
+        n_file = len(read_trimesh(coll / "shapes" / f"{sid}.obj").faces)
         assert lab.shape == (n_file,)
         assert lab.size == read_seg(coll / "labels" / f"{sid}.seg").size
         used = set(np.unique(lab).tolist()) - {-1}
@@ -81,7 +81,7 @@ def test_labels_recover_generated_parts(run, segmented):
     truth = [read_seg(coll / "labels" / f"{s}.seg") for s in ids]
     areas = []
     for s in ids:
-        m = _read_trimesh(coll / "shapes" / f"{s}.obj")
+        m = read_trimesh(coll / "shapes" / f"{s}.obj")
         V, F = np.asarray(m.vertices), np.asarray(m.faces)
         areas.append(np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]),
                                     axis=1) / 2)

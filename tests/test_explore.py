@@ -15,9 +15,8 @@ from fmapflow.apps import explore as E
 from fmapflow.apps.render import render_gallery, scatter_plot
 from fmapflow.config import Config
 from fmapflow.errors import InputError
-from fmapflow.workflow.access import _locate
 from fmapflow.workflow.store import RunStore
-from fmapflow.workflow.tasks import stored_basis
+from fmapflow.workflow.stored import open_store
 
 K = 20
 
@@ -39,9 +38,7 @@ def run(tmp_path_factory) -> tuple[Path, list[str]]:
 
 
 def _basis(store, sid):
-    st = RunStore(store)
-    _, g, p = _locate(st, sid)
-    return stored_basis(st, g, p)
+    return open_store(store).basis(sid)
 
 
 # -- region functions ---------------------------------------------------------------------

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from fmapflow.network.grouping import latent_graph
-from fmapflow.workflow.tasks import _contract, init_tasks, keep_member_spaces
+from fmapflow.workflow.upper import _contract, init_tasks, keep_member_spaces
 
 
 def test_contract_clips_singular_values_at_one():

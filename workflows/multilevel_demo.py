@@ -10,8 +10,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from fmapflow.demos import run_main_demo
 from fmapflow.log import configure, get_logger
-from fmapflow.workflow import run_main_demo
 
 
 def main() -> None:

@@ -1,7 +1,7 @@
 """Co-segmenting a finished run (paper section 5.1): the I/O edge of :mod:`fmapflow.apps.coseg`.
 
-Reads a run store (:mod:`fmapflow.workflow.store`), builds for every shape of the unified
-network (:func:`fmapflow.workflow.access.open_network`) the inputs of
+Reads a run store (:class:`fmapflow.workflow.stored.StoredNetwork`), builds for every shape of
+the unified network the inputs of
 :func:`fmapflow.apps.coseg.cosegment`, runs it, and writes
 
 * ``DIR/<id>.seg``: one integer label per face of the shape's *file* (file face order, the
@@ -44,9 +44,12 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import FmapflowError, InputError
+from ..errors import InputError
+from ..geometry.mesh import read_trimesh
 from ..workflow.store import jsonable
-from .explore import _shape_path, _store
+from ..workflow.stored import StoredNetwork
+from .coseg import cosegment, face_adjacency
+from .explore import _store
 
 __all__ = ["GALLERY_SHAPES", "shape_coseg_inputs", "cosegment_run", "write_cosegmentation",
            "render_labels"]
@@ -54,7 +57,7 @@ __all__ = ["GALLERY_SHAPES", "shape_coseg_inputs", "cosegment_run", "write_coseg
 GALLERY_SHAPES = 12
 
 
-def shape_coseg_inputs(st, shape_id: str) -> dict[str, Any]:
+def shape_coseg_inputs(st: StoredNetwork, shape_id: str) -> dict[str, Any]:
     """Inputs of :func:`cosegment` for one shape of a run, from its stored basis and mesh.
 
     Returns
@@ -65,23 +68,9 @@ def shape_coseg_inputs(st, shape_id: str) -> dict[str, Any]:
         ``areas`` (F,), the basis eigenvalues ``evals`` (K,), the cleaned mesh
         ``vertices`` / ``faces``, ``source_face_ids`` (or None) and ``n_file_faces``.
     """
-    from ..geometry import load_shape
-    from ..geometry.mesh import _read_trimesh
-    from ..workflow.access import _locate
-    from ..workflow.tasks import stored_basis
-    from .coseg import face_adjacency
-
-    _, grp, pos = _locate(st, shape_id)
-    basis = stored_basis(st, grp, pos)
-    path = _shape_path(st, shape_id)
-    try:
-        shape = load_shape(path, shape_id=str(shape_id))
-    except FmapflowError as exc:
-        raise InputError(f"shape {shape_id!r}: cannot reload its mesh: {exc}") from None
-    if shape.n_vertices != basis.evecs.shape[0]:
-        raise InputError(
-            f"shape {shape_id!r}: {path} has {shape.n_vertices} vertices after cleaning but "
-            f"the store has {basis.evecs.shape[0]}: the file changed since the run")
+    basis = st.basis(shape_id)
+    path = st.shape_path(shape_id)
+    shape = st.mesh(shape_id, check=True)
     V, F = np.asarray(shape.vertices), np.asarray(shape.faces)
     Phi = basis.evecs
     fa = np.asarray(shape.face_areas, dtype=float)
@@ -93,7 +82,7 @@ def shape_coseg_inputs(st, shape_id: str) -> dict[str, Any]:
     if shape.source_face_ids is None:
         n_file = shape.n_faces
     else:  # the loaded triangle list, trailing removed faces included
-        n_file = int(len(_read_trimesh(Path(path)).faces))
+        n_file = int(len(read_trimesh(Path(path)).faces))
     return {"coeffs": coeffs, "edges": edges, "weights": weights, "lengths": lengths,
             "areas": fa, "evals": np.asarray(basis.evals, dtype=float), "vertices": V,
             "faces": F, "source_face_ids": shape.source_face_ids, "n_file_faces": n_file}
@@ -135,16 +124,13 @@ def cosegment_run(store, *, threshold: float = 0.9, smoothness: float = 1.0,
         ({id: int array, one per file face}), ``all_ids`` (every shape of the network) and
         ``seconds``.
     """
-    from ..workflow.access import open_network
-    from .coseg import cosegment
-
     if shapes is not None and (isinstance(shapes, bool) or int(shapes) < 1):
         raise InputError(f"shapes must be a positive integer, got {shapes!r}")
     t0 = time.perf_counter()
     st = _store(store)
     if "shapes" not in st.meta:
         raise InputError(f"{st.path}: the run has not got past the scan; rerun it")
-    net = open_network(st, verify=False)
+    net = st.network
     all_ids = [str(s) for s in net.shape_ids]
     n_use = len(all_ids) if shapes is None else min(int(shapes), len(all_ids))
     ids = all_ids[:n_use]

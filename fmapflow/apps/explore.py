@@ -33,7 +33,13 @@ from typing import Any
 import numpy as np
 
 from ..errors import FmapflowError, InputError
+from ..evaluation.datasets import read_seg
+from ..geometry import mean_curvature
+from ..log import get_logger
 from ..workflow.store import RunStore
+from ..workflow.stored import StoredNetwork
+from .differences import classify, difference_descriptors, interpolate, roi_retrieval
+from .render import render_gallery, scatter_plot
 
 __all__ = [
     "Region",
@@ -83,23 +89,21 @@ class Region:
         }
 
 
-def _store(store) -> RunStore:
-    if isinstance(store, RunStore):
+def _store(store) -> StoredNetwork:
+    """A run opened for reading, from a path, a RunStore or a StoredNetwork."""
+    if isinstance(store, StoredNetwork):
         return store
+    if isinstance(store, RunStore):
+        return StoredNetwork(store)
     p = Path(store)
     if not p.exists():
         raise InputError(f"{p}: no such run store")
     try:
-        return RunStore(p)
+        return StoredNetwork(p)
     except FmapflowError:
         raise
     except Exception as exc:  # not a zarr store at all
         raise InputError(f"{p}: not a run store ({type(exc).__name__}: {exc})") from None
-
-
-def _shape_path(st: RunStore, shape_id: str) -> Path:
-    sh = st.meta["shapes"]
-    return Path(sh["paths"][sh["ids"].index(str(shape_id))])
 
 
 def _ids(values, name: str) -> np.ndarray:
@@ -119,8 +123,6 @@ def _ids(values, name: str) -> np.ndarray:
 
 def _part_faces(path: Path, shape_id: str, part: int, labels) -> np.ndarray:
     """File face ids with part label ``part``."""
-    from ..evaluation.datasets import read_seg
-
     if labels is None:
         cand = path.parent.parent / "labels" / f"{shape_id}.seg"
         if not cand.is_file():
@@ -147,7 +149,7 @@ def load_region(
 
     Parameters
     ----------
-    store : path or RunStore
+    store : path, RunStore or StoredNetwork
         A finished run.
     shape_id : str
         The shape carrying the region.
@@ -170,10 +172,6 @@ def load_region(
         Unknown shape, more than one region kind, empty region, ids out of range or
         removed by cleaning, a mesh that no longer matches the store.
     """
-    from ..geometry import load_shape
-    from ..workflow.access import _locate
-    from ..workflow.tasks import stored_basis
-
     st = _store(store)
     given = [n for n, v in (("faces", faces), ("vertices", vertices), ("part", part))
              if v is not None]
@@ -182,17 +180,9 @@ def load_region(
     shape_id = str(shape_id)
     if "shapes" not in st.meta:
         raise InputError(f"{st.path}: the run has not got past the scan; rerun it")
-    _, grp, pos = _locate(st, shape_id)
-    basis = stored_basis(st, grp, pos)
-    path = _shape_path(st, shape_id)
-    try:
-        shape = load_shape(path, shape_id=shape_id)
-    except FmapflowError as exc:
-        raise InputError(f"shape {shape_id!r}: cannot reload its mesh: {exc}") from None
-    if shape.n_vertices != basis.n_vertices:
-        raise InputError(
-            f"shape {shape_id!r}: {path} has {shape.n_vertices} vertices after cleaning but "
-            f"the store has {basis.n_vertices}: the file changed since the run")
+    basis = st.basis(shape_id)
+    path = st.shape_path(shape_id)
+    shape = st.mesh(shape_id, check=True)
     V, F = np.asarray(shape.vertices), np.asarray(shape.faces)
     nv, nf = shape.n_vertices, shape.n_faces
     fa = np.asarray(shape.face_areas, dtype=float)
@@ -279,12 +269,6 @@ def _as_region(store, shape_id, region) -> Region:
     raise InputError("region must be None, a Region or a dict with faces/vertices/part")
 
 
-def _network(st: RunStore):
-    from ..workflow.access import open_network
-
-    return open_network(st, verify=False)
-
-
 MEASURES = ("area", "curvature")
 #: Curvature weights below this fraction of a shape's mean |H| are raised to it, so that the
 #: inner product stays positive definite on flat parts (a chair seat has |H| = 0).
@@ -292,7 +276,7 @@ CURVATURE_FLOOR = 0.05
 
 
 def _measures_node(measure: str) -> str:
-    return f"apps/measures/{measure}"
+    return f"measures/{measure}"  # kept at apps/measures/<measure>
 
 
 def shape_measures(store, *, measure: str = "area", net=None) -> np.ndarray | None:
@@ -300,7 +284,7 @@ def shape_measures(store, *, measure: str = "area", net=None) -> np.ndarray | No
 
     Parameters
     ----------
-    store : path or RunStore
+    store : path, RunStore or StoredNetwork
     measure : {"area", "curvature"}
         ``"area"``: ``<f, g> = int f g dA``, the identity for the mass-orthonormal bases
         (returns None, the fast path).  ``"curvature"``: the paper's option (Figure 11),
@@ -324,25 +308,19 @@ def shape_measures(store, *, measure: str = "area", net=None) -> np.ndarray | No
         raise InputError(f"unknown measure {measure!r}: use one of {', '.join(MEASURES)}")
     if measure == "area":
         return None
-    from ..geometry import load_shape, mean_curvature
-    from ..log import get_logger
-    from ..workflow.access import _locate
-    from ..workflow.tasks import stored_basis
-
     st = _store(store)
-    net = _network(st) if net is None else net
-    node = _measures_node(measure)
-    done = st.finished(node)
-    if done is not None and done.get("shape_ids") == list(net.shape_ids):
-        return st.read(node, "H")["H"]
+    net = st.network if net is None else net
+    name = _measures_node(measure)
+    kept = st.cached(name, "H")
+    if kept is not None and kept[1].get("shape_ids") == list(net.shape_ids):
+        return kept[0]["H"]
     log = get_logger("apps.explore")
     N, K = net.n_shapes, net.K
     H = np.zeros((N, K, K))
     t0 = time.perf_counter()
     for n, sid in enumerate(net.shape_ids):
-        _, grp, pos = _locate(st, sid)
-        Phi = np.asarray(stored_basis(st, grp, pos).evecs, dtype=float)
-        shape = load_shape(_shape_path(st, sid), shape_id=str(sid))
+        Phi = np.asarray(st.basis(sid).evecs, dtype=float)
+        shape = st.mesh(sid)
         V, F = np.asarray(shape.vertices, dtype=float), np.asarray(shape.faces)
         scale = 1.0 / np.sqrt(shape.area)
         corner = np.repeat(np.asarray(shape.face_areas) * scale**2 / 3.0, 3)
@@ -360,8 +338,7 @@ def shape_measures(store, *, measure: str = "area", net=None) -> np.ndarray | No
             log.info("curvature measures: %d/%d shapes (%.0f s)", n + 1, N,
                      time.perf_counter() - t0)
     H = 0.5 * (H + np.swapaxes(H, 1, 2))
-    st_w = RunStore(st.path, mode="r+")
-    st_w.write_node(node, {"H": H}, {"measure": measure, "shape_ids": list(net.shape_ids),
+    st.write_cached(name, {"H": H}, {"measure": measure, "shape_ids": list(net.shape_ids),
                                      "floor": CURVATURE_FLOOR,
                                      "seconds": time.perf_counter() - t0})
     return H
@@ -374,14 +351,9 @@ def transferred_faces(store, net, region: Region, target: str, *, threshold: flo
     exceeds ``threshold`` (the indicator's mid value).  Returns (vertices, faces, mask) of
     the target's cleaned mesh.
     """
-    from ..geometry import load_shape
-    from ..workflow.access import _locate
-    from ..workflow.tasks import stored_basis
-
     st = _store(store)
-    _, grp, pos = _locate(st, target)
-    basis = stored_basis(st, grp, pos)
-    shape = load_shape(_shape_path(st, target), shape_id=str(target))
+    basis = st.basis(target)
+    shape = st.mesh(target)
     f = basis.evecs @ (net.map(region.shape_id, str(target)) @ region.g_raw)
     F = np.asarray(shape.faces)
     mask = f[F].mean(axis=1) > threshold if f.shape[0] == shape.n_vertices else None
@@ -394,7 +366,7 @@ def retrieve(store, query: str, region=None, *, top: int | None = 10,
 
     Parameters
     ----------
-    store : path or RunStore
+    store : path, RunStore or StoredNetwork
     query : str
         Query shape id.
     region : None, Region or dict
@@ -411,11 +383,9 @@ def retrieve(store, query: str, region=None, *, top: int | None = 10,
         ``{"query", "region", "measure", "results": [{"rank", "id", "score"}], "n_shapes",
         "seconds": {"open", "region", "rank"}}``.
     """
-    from .differences import roi_retrieval
-
     t0 = time.perf_counter()
     st = _store(store)
-    net = _network(st)
+    net = st.network
     H = shape_measures(st, measure=measure, net=net)
     t1 = time.perf_counter()
     reg = _as_region(st, query, region)
@@ -447,11 +417,9 @@ def interpolate_shapes(store, a: str, b: str, region=None, *, t: float = 0.5,
         "line_distance"}, "seconds"}``; ``all`` covers every shape but a and b (the
         coordinates of a Figure 11 scatter plot: a at (0, 0), b at (1, 0)).
     """
-    from .differences import interpolate
-
     t0 = time.perf_counter()
     st = _store(store)
-    net = _network(st)
+    net = st.network
     H = shape_measures(st, measure=measure, net=net)
     reg = _as_region(st, a, region)
     t1 = time.perf_counter()
@@ -479,12 +447,12 @@ def interpolate_shapes(store, a: str, b: str, region=None, *, t: float = 0.5,
     }
 
 
-def _landmarks(st: RunStore, net, m: int, seed: int) -> list[str]:
+def _landmarks(st: StoredNetwork, net, m: int, seed: int) -> list[str]:
     """m landmark shapes spread over the collection: farthest-point sampling in D2,
     starting from a seeded random shape."""
     ids = list(net.shape_ids)
-    all_ids = st.meta["shapes"]["ids"]
-    d2 = np.asarray(st.root["shapes/d2"][:], dtype=float)
+    all_ids = st.ids
+    d2 = st.descriptors
     X = d2[[all_ids.index(s) for s in ids]]
     rng = np.random.default_rng(seed)
     chosen = [int(rng.integers(len(ids)))]
@@ -508,7 +476,7 @@ def classify_shapes(store, *, landmarks=3, k: int = 3, seed: int = 0,
 
     Parameters
     ----------
-    store : path or RunStore
+    store : path, RunStore or StoredNetwork
     landmarks : int or sequence of str
         Number of landmarks (chosen by farthest-point sampling of the D2 descriptors) or
         their ids.
@@ -528,11 +496,9 @@ def classify_shapes(store, *, landmarks=3, k: int = 3, seed: int = 0,
         {"ids", "points"}}``, the embedding being the first two principal components of the
         descriptors (for the scatter plot).
     """
-    from .differences import classify, difference_descriptors
-
     t0 = time.perf_counter()
     st = _store(store)
-    net = _network(st)
+    net = st.network
     N = int(net.n_shapes)
     if isinstance(landmarks, bool):
         raise InputError(f"landmarks must be a count or a list of ids, got {landmarks!r}")
@@ -573,16 +539,12 @@ def classify_shapes(store, *, landmarks=3, k: int = 3, seed: int = 0,
 GALLERY_RESULTS = 9  # ranked shapes shown next to the query
 
 
-def _mesh(st: RunStore, shape_id: str):
-    from ..geometry import load_shape
-
-    s = load_shape(_shape_path(st, shape_id), shape_id=str(shape_id))
+def _mesh(st: StoredNetwork, shape_id: str):
+    s = st.mesh(shape_id)
     return np.asarray(s.vertices), np.asarray(s.faces)
 
 
 def _gallery_of(st, net, reg: Region, ids, titles, path, *, first_titles, suptitle):
-    from .render import render_gallery
-
     meshes, hl = [(reg.vertices, reg.faces)], [reg.face_mask if reg.kind != "whole" else None]
     for extra in first_titles[1:]:  # further fixed shapes (interpolation end b)
         meshes.append(_mesh(st, extra[0]))
@@ -619,7 +581,7 @@ def write_retrieval(store, query: str, region=None, *, top: int | None = 10, out
         t0 = time.perf_counter()
         shown = res["results"][:GALLERY_RESULTS]
         _gallery_of(
-            st, _network(st), reg, [r["id"] for r in shown],
+            st, st.network, reg, [r["id"] for r in shown],
             [f"{r['rank']}. {r['id']}  {r['score']:.3f}" for r in shown],
             out / "retrieval.png", first_titles=[(str(query), f"query {query}")],
             suptitle=f"ROI retrieval: query {query} ({reg.kind}, "
@@ -637,8 +599,6 @@ def write_interpolation(store, a: str, b: str, region=None, *, t: float = 0.5,
     """:func:`interpolate_shapes`, then ``out/interpolation.json``, ``interpolation.png``
     (a, b and the nearest shapes) and ``interpolation_plot.png`` (Figure 11-style: every
     shape's position along the a-b line against its distance from it)."""
-    from .render import scatter_plot
-
     st = _store(store)
     reg = _as_region(st, a, region)
     res = interpolate_shapes(st, a, b, reg, t=t, top=top, measure=measure)
@@ -647,7 +607,7 @@ def write_interpolation(store, a: str, b: str, region=None, *, t: float = 0.5,
         t0 = time.perf_counter()
         shown = res["results"][:GALLERY_RESULTS]
         _gallery_of(
-            st, _network(st), reg, [r["id"] for r in shown],
+            st, st.network, reg, [r["id"] for r in shown],
             [f"{r['rank']}. {r['id']}  {r['distance']:.3f}" for r in shown],
             out / "interpolation.png",
             first_titles=[(str(a), f"a = {a}"), (str(b), f"b = {b}")],
@@ -673,8 +633,6 @@ def write_classes(store, *, landmarks=3, k: int = 3, seed: int = 0, out,
                   plot: bool = True, measure: str = "area") -> dict[str, Any]:
     """:func:`classify_shapes`, then ``out/classes.json`` and ``out/classes.png`` (the
     descriptors' first two principal components, coloured by class)."""
-    from .render import scatter_plot
-
     res = classify_shapes(store, landmarks=landmarks, k=k, seed=seed, measure=measure)
     out = Path(out)
     if plot:

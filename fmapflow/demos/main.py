@@ -13,13 +13,15 @@ from pathlib import Path
 from typing import Any
 
 from ..config import Config
+from ..evaluation.plots import plot_kim_curves
 from ..log import get_logger
-from .evaluate import CURVE_THRESHOLDS, score_generated
-from .run import run_collection
+from ..synth.collection import write_collection
+from ..workflow.run import run_collection
+from .score import CURVE_THRESHOLDS, score_generated
 
 __all__ = ["run_main_demo"]
 
-log = get_logger("fmapflow.workflow.demo")
+log = get_logger("fmapflow.demos.main")
 
 
 def run_main_demo(
@@ -50,9 +52,6 @@ def run_main_demo(
     dict
         The summary written to ``out/summary.json``.
     """
-    from ..evaluation.plots import plot_kim_curves
-    from ..synth.collection import write_collection
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -1,8 +1,8 @@
-"""The single-level pipeline end to end, in one process: meshes -> bases -> samples ->
-functional correspondences -> (7) -> (8) -> map network; and the embedded demo.
+"""The oracle demo: the single-level algorithm alone, in one process, on generated chairs.
 
-This is the path for collections of up to a few dozen shapes; large collections go through
-the multi-level workflow.
+Meshes -> bases -> samples -> the generator's true correspondences with planted outliers
+-> (7) -> (8) -> map network, scored against the ground truth (``fmapflow demo --oracle``):
+what the network does with a known noise level, without a pairwise matcher.
 """
 
 from __future__ import annotations
@@ -14,19 +14,22 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import Basis, Shape, compute_basis, load_collection, sample_vertices
-from .log import get_logger
-from .maps.correspondence import least_squares_map
-from .maps.functional import point_correspondences
-from .maps.pointmap import fmap_to_pointmap
-from .network.data import PairCorrespondences
-from .network.latent import extract_latent
-from .network.mapnet import MapNetwork
-from .network.recovery import recover_maps
+from ..evaluation.metrics import kim_curve
+from ..evaluation.plots import plot_kim_curves
+from ..geometry import Basis, Shape, compute_basis, load_collection, sample_vertices
+from ..log import get_logger
+from ..maps.correspondence import least_squares_map
+from ..maps.functional import point_correspondences
+from ..maps.pointmap import fmap_to_pointmap
+from ..network.data import PairCorrespondences
+from ..network.mapnet import MapNetwork
+from ..network.solve import solve_single_level
+from ..synth.chairs import true_correspondence
+from ..synth.collection import load_truth, write_collection
 
 __all__ = ["ShapeData", "prepare_shapes", "run_demo"]
 
-log = get_logger("fmapflow.pipeline")
+log = get_logger("fmapflow.demos.oracle")
 
 
 @dataclass(frozen=True)
@@ -84,11 +87,6 @@ def run_demo(
     dict
         The summary also written to ``out/summary.json``.
     """
-    from .evaluation.metrics import kim_curve
-    from .evaluation.plots import plot_kim_curves
-    from .synth.chairs import true_correspondence
-    from .synth.collection import load_truth, write_collection
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     coll_dir = out / "collection"
@@ -128,11 +126,9 @@ def run_demo(
         "correspondences: %d ordered pairs in %.1f s", len(pairs), time.perf_counter() - t_corr
     )
 
-    t0 = time.perf_counter()
-    rec = recover_maps(corr)
-    t1 = time.perf_counter()
-    lat = extract_latent(rec.X, corr.basis_sizes)
-    t2 = time.perf_counter()
+    res = solve_single_level(corr)
+    rec, lat = res.recovery, res.latent
+    t_rec, t_ext = res.report["recovery_seconds"], res.report["extraction_seconds"]
     net = MapNetwork(
         Y=lat.Y, Y_pinv=lat.Y_pinv, basis_sizes=corr.basis_sizes,
         shape_ids=[s.id for s in shapes], meta={"source": "fmapflow demo"},
@@ -140,7 +136,7 @@ def run_demo(
     net.save(out / "network.npz")
     log.info(
         "recovery %.2f s (%d it), extraction %.2f s (latent dimension %d)",
-        t1 - t0, rec.iterations, t2 - t1, lat.latent_dim,
+        t_rec, rec.iterations, t_ext, lat.latent_dim,
     )
 
     # Score on held-out vertices of random ordered pairs.
@@ -193,9 +189,9 @@ def run_demo(
         "basis_kinds": sorted({d.basis.kind for d in data}),
         "outlier_fraction": outlier_fraction,
         "latent_dim": int(lat.latent_dim),
-        "recovery_seconds": t1 - t0,
+        "recovery_seconds": t_rec,
         "recovery_iterations": int(rec.iterations),
-        "extraction_seconds": t2 - t1,
+        "extraction_seconds": t_ext,
         "total_seconds": time.perf_counter() - t_start,
         "accuracy": table,
         "evaluated_vertices_without_true_image": n_no_image,

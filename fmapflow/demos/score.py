@@ -15,12 +15,13 @@ from typing import Any
 import numpy as np
 
 from ..evaluation.metrics import kim_curve
-from ..geometry import load_shape
 from ..maps.correspondence import least_squares_map
+from ..maps.functional import point_correspondences
+from ..maps.initial import match_samples, prepare_matching
 from ..maps.pointmap import fmap_to_pointmap
-from .access import _locate, _vertex_ids, open_network
-from .store import RunStore, level_path
-from .tasks import _pair_cd, stored_basis
+from ..synth.chairs import true_correspondence
+from ..synth.collection import load_truth
+from ..workflow.stored import open_store
 
 __all__ = ["CURVE_THRESHOLDS", "score_generated"]
 
@@ -57,20 +58,12 @@ def score_generated(
         Per category and method: ``within_0.05``, ``within_0.10``, ``median``, ``pairs``,
         ``points`` and ``curve`` (fraction within each of :data:`CURVE_THRESHOLDS`).
     """
-    from ..maps.initial import match_samples, prepare_matching
-    from ..synth.chairs import true_correspondence
-    from ..synth.collection import load_truth
-
-    st = RunStore(store)
-    net = open_network(st, verify=False)
-    cfg = st.meta["resolved"]
+    run = open_store(store)
+    net = run.network
+    cfg = run.config
     rng = np.random.default_rng(seed)
-    groups = st.meta["hierarchy"]["levels"][0]
     ids = net.shape_ids
-    g_of = {}
-    for g, mem in enumerate(groups):
-        for s in mem:
-            g_of[st.meta["shapes"]["ids"][s]] = g
+    g_of = {sid: g for g, mem in enumerate(run.level1_groups) for sid in mem}
     cats: dict[str, list[tuple[str, str]]] = {"same group": [], "across groups": []}
     tries = 0
     while min(len(v) for v in cats.values()) < n_pairs and tries < 100 * n_pairs:
@@ -80,17 +73,13 @@ def score_generated(
         if len(cats[ca]) < n_pairs:
             cats[ca].append((ids[a], ids[b]))
     truth_dir = Path(truth_dir)
-    paths = dict(zip(st.meta["shapes"]["ids"], st.meta["shapes"]["paths"], strict=True))
     cache: dict[str, Any] = {}
 
     def shape_info(sid: str):
         if sid not in cache:
-            _, g, p = _locate(st, sid)
-            mesh = load_shape(paths[sid], shape_id=sid)
-            samples = np.asarray(st.read_rows(level_path(1, g), "samples", p))
             cache[sid] = {
-                "basis": stored_basis(st, g, p), "vids": _vertex_ids(st, g, p), "mesh": mesh,
-                "truth": load_truth(truth_dir / f"{sid}.npz"), "samples": samples,
+                "basis": run.basis(sid), "vids": run.vertex_ids(sid), "mesh": run.mesh(sid),
+                "truth": load_truth(truth_dir / f"{sid}.npz"), "samples": run.samples(sid),
             }
         return cache[sid]
 
@@ -114,7 +103,8 @@ def score_generated(
                 md = [prepare_matching(x["mesh"], x["samples"], matcher=cfg["matcher"],
                                        seed=cfg["seed"]) for x in (S, T)]
                 img = match_samples(md, np.array([[0, 1]]))[0]
-                C, D = _pair_cd(S["basis"], T["basis"], S["samples"], np.asarray(img))
+                C, D = point_correspondences(S["basis"], T["basis"], S["samples"],
+                                             np.asarray(img), missing="drop")
                 maps["pairwise (1)"] = least_squares_map(C, D)
             for name, X in maps.items():
                 pred = fmap_to_pointmap(X, S["basis"].evecs[rows], T["basis"].evecs,

@@ -40,6 +40,7 @@ __all__ = [
     "sort_shape_ids",
     "find_shape_files",
     "load_collection",
+    "read_trimesh",
 ]
 
 logger = logging.getLogger("fmapflow.geometry")
@@ -358,7 +359,9 @@ def shape_id_from_path(path: str | Path) -> str:
     return p.stem
 
 
-def _read_trimesh(path: Path):
+def read_trimesh(path: Path):
+    """The triangle mesh of a file as trimesh loads it (unprocessed: vertex and face order
+    kept); ShapeError naming the file if it holds none."""
     import trimesh
 
     try:
@@ -398,7 +401,7 @@ def load_shape(path: str | Path, *, shape_id: str | None = None) -> Shape:
     p = Path(path)
     if not p.is_file():
         raise ShapeError(p, "file not found" if not p.exists() else "not a regular file")
-    mesh = _read_trimesh(p)
+    mesh = read_trimesh(p)
     return shape_from_arrays(
         np.asarray(mesh.vertices),
         np.asarray(mesh.faces),

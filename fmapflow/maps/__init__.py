@@ -12,14 +12,22 @@ from .correspondence import (
 )
 from .functional import part_correspondences, point_correspondences
 from .initial import (
-    MATCHERS,
-    MatchData,
     choose_matcher,
     functional_pair_correspondences,
     match_samples,
     prepare_matching,
 )
+from .matcher import MatchData, Matcher, Requirements
 from .pointmap import fmap_to_pointmap, pointmap_to_fmap
+from .registry import (
+    AUTO,
+    MATCHERS,
+    MatcherPolicy,
+    TopologyPolicy,
+    get_matcher,
+    matcher_names,
+    register_matcher,
+)
 from .rigid import align_pair, align_pairs, rigid_correspondences, rigid_shape
 from .upright import align_upright, align_upright_pairs
 
@@ -41,8 +49,16 @@ __all__ = [
     "rigid_shape",
     "stack_pair_correspondences",
     "write_point_correspondences",
+    "AUTO",
     "MATCHERS",
     "MatchData",
+    "Matcher",
+    "MatcherPolicy",
+    "Requirements",
+    "TopologyPolicy",
+    "get_matcher",
+    "matcher_names",
+    "register_matcher",
     "choose_matcher",
     "functional_pair_correspondences",
     "match_samples",

@@ -25,21 +25,26 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from distributed import Client, LocalCluster, as_completed
 
 from ..config import Config
 from ..errors import FmapflowError, InputError
 from ..geometry.mesh import find_shape_files
-from ..log import get_logger
+from ..log import get_logger, quiet_dask
+from ..maps.correspondence import read_point_correspondences
+from ..maps.registry import ShapeFacts, resolve_matcher
+from ..network.grouping import levels_for
 from ..network.hierarchy import Hierarchy, plan_hierarchy
 from . import tasks
-from .store import RunStore, level_path, network_path
+from .schema import SHAPES, level_path, network_path
+from .store import RunStore
+from .stored import COMPOSE_BATCH
 
 __all__ = ["connect", "run_collection", "COMPOSE_BATCH", "SCAN_BATCH"]
 
 log = get_logger("fmapflow.workflow.run")
 
 SCAN_BATCH = 32  # shapes per scan task (~0.1 s each: tasks of a few seconds)
-COMPOSE_BATCH = 512  # shapes per composition task
 RETRIES = 2  # transient failures (a worker lost mid-task is rescheduled anyway)
 
 
@@ -69,10 +74,6 @@ def connect(
         Dashboard address of the embedded cluster (default 127.0.0.1:8787; another free
         port is used if that one is taken; None disables it).
     """
-    from distributed import Client, LocalCluster
-
-    from ..log import quiet_dask
-
     quiet_dask()
     if scheduler and scheduler_file:
         raise InputError("give --scheduler or --scheduler-file, not both")
@@ -144,18 +145,11 @@ class _Progress:
                          self.done[stage] - self.skipped[stage], self.skipped[stage])
 
 
-def _resolve(cfg: Config, n: int, manifold: list[bool]) -> Config:
-    from ..network.grouping import levels_for
-
-    levels = cfg.levels or levels_for(n, group_size=cfg.group_size)
-    matcher = cfg.matcher
-    if matcher == "auto":
-        # organic near-isometric collections: intrinsic spectral matching; anything with
-        # soups, several components or non-manifold edges (man-made): rigid alignment
-        matcher = "spectral" if manifold and all(manifold) else "rigid"
-        log.info("matcher: %s (%d of %d shapes are single-component manifold meshes)",
-                 matcher, sum(manifold), len(manifold))
-    return replace(cfg, levels=levels, matcher=matcher)
+def _resolve(cfg: Config, ids: list[str], manifold: list[bool]) -> Config:
+    """The configuration with ``levels`` and ``matcher`` chosen (stored as "resolved")."""
+    levels = cfg.levels or levels_for(len(ids), group_size=cfg.group_size)
+    facts = [ShapeFacts(id=i, manifold=m) for i, m in zip(ids, manifold, strict=True)]
+    return replace(cfg, levels=levels, matcher=resolve_matcher(cfg.matcher, facts))
 
 
 def _scan(client, store: RunStore, ids: list[str], paths: list[str], cfg: Config) -> None:
@@ -171,8 +165,6 @@ def _scan(client, store: RunStore, ids: list[str], paths: list[str], cfg: Config
                           key=f"scan-{k}-{uuid.uuid4().hex[:8]}") for k, b in enumerate(batches)]
     prog = _Progress({"scan": len(futs)})
     results: dict[str, dict] = {}
-    from distributed import as_completed
-
     for fut in as_completed(futs):
         for r in fut.result():
             results[r["id"]] = r
@@ -186,9 +178,11 @@ def _scan(client, store: RunStore, ids: list[str], paths: list[str], cfg: Config
         raise InputError("no usable shape in the input: " + "; ".join(
             f"{f['path']}: {f['reason']}" for f in failures[:5]))
     by_id = dict(zip(ids, paths, strict=True))
-    store.write_driver_array("shapes/d2", np.array([r["d2"] for r in ok]))
-    store.write_driver_array("shapes/n_vertices", np.array([r["n_vertices"] for r in ok]))
-    store.write_driver_array("shapes/manifold", np.array([r["manifold"] for r in ok], np.int8))
+    store.write_driver_array("shapes/d2", SHAPES, np.array([r["d2"] for r in ok]))
+    store.write_driver_array("shapes/n_vertices", SHAPES,
+                             np.array([r["n_vertices"] for r in ok], np.int64))
+    store.write_driver_array("shapes/manifold", SHAPES,
+                             np.array([r["manifold"] for r in ok], np.int8))
     store.set_meta(shapes={"ids": [r["id"] for r in ok],
                            "paths": [by_id[r["id"]] for r in ok], "failures": failures})
 
@@ -198,7 +192,7 @@ def _plan(client, store: RunStore, cfg: Config) -> tuple[Config, Hierarchy]:
         return Config(**store.meta["resolved"]), Hierarchy.from_json(store.meta["hierarchy"])
     d2 = store.root["shapes/d2"][...]
     manifold = [bool(x) for x in store.root["shapes/manifold"][...]]
-    rcfg = _resolve(cfg, d2.shape[0], manifold)
+    rcfg = _resolve(cfg, store.meta["shapes"]["ids"], manifold)
     fut = client.submit(
         plan_hierarchy, d2, levels=rcfg.levels, group_size=rcfg.group_size,
         knn=rcfg.grouping_knn, latent=rcfg.latent_graph, latent_knn=rcfg.latent_knn,
@@ -253,15 +247,8 @@ def run_collection(
     dict
         Summary: counts of computed and skipped tasks per stage, failures, timings.
     """
-    cfg = config or Config()
-    if cfg.matcher not in ("auto", "rigid", "spectral", "upright"):
-        raise InputError(f"unknown matcher {cfg.matcher!r}: use auto, rigid, spectral or "
-                         "upright")
-    if cfg.latent_graph not in ("knn", "complete"):
-        raise InputError(f"unknown latent graph {cfg.latent_graph!r}: use knn or complete")
+    cfg = config or Config()  # Config checks its own fields (matcher, latent graph)
     if cfg.correspondences:
-        from ..maps.correspondence import read_point_correspondences
-
         path = Path(cfg.correspondences).resolve()
         read_point_correspondences(path)  # a bad file fails here, before any work
         cfg = replace(cfg, correspondences=str(path))
@@ -278,8 +265,6 @@ def run_collection(
 
 
 def _run(client, st: RunStore, ids, paths, cfg: Config) -> dict[str, Any]:
-    from distributed import as_completed
-
     t0 = time.perf_counter()
     store_path = str(st.path)
     _scan(client, st, ids, paths, cfg)

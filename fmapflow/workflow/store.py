@@ -1,35 +1,7 @@
-"""The Zarr store of a run: layout, completion markers, verification, read access.
+"""The Zarr store of a run: creation, completion markers, verification, raw node access.
 
-Layout (Zarr v3 directory store; ``N`` shapes, ``K`` basis size, ``m`` samples)::
-
-    STORE.zarr/
-      zarr.json                 root attrs "fmapflow": format, config, versions, inputs
-                                (ids and paths), failures, the hierarchy (groups per level)
-      shapes/d2                 (N, 64) float64 D2 descriptors            [driver]
-      shapes/n_vertices         (N,) int64                                 [driver]
-      levels/1/<g>/             one level-1 group (shapes)                 [task solve-1-g]
-          members               (n,) int64 shape indices
-          samples               (n, m) int64 farthest-point samples
-          evals                 (n, K) float64 Laplacian eigenvalues
-          evecs                 (sum n_vertices, K) float32 basis at the vertices
-          offsets               (n + 1,) int64 row offsets of each member in evecs
-          Y, Y_pinv             (n, L_g, K), (n, K, L_g) latent maps Y_{i,g}, Y_{i,g}^+
-          vertex_ids            (sum n_vertices,) int64 file vertex id of every evecs row
-          reps, rep_vertices, rep_faces, rep_offsets
-                                representatives (positions) sampled by (12), their meshes
-          rep_rigid_*           their rigid matching data (rigid matcher only; see
-                                fmapflow.maps.rigid.rigid_shapes_to_arrays)
-          _done/                completion marker (attrs: digests, stats)
-      levels/<l>/<G>/           an upper-level group (latent spaces of level l-1)
-          init/<k>/             maps (12) of edges {k, l}, l > k, both ways [task init-l-G-k]
-              edges             (e, 2) int64 member positions (k, l)
-              X                 (e, Lmax, Lmax) float64, padded
-              _done/
-          members, Y, Y_pinv    (n, L_G, Lmax), (n, Lmax, L_G): Ybar_{k,G}   [task solve-l-G]
-          _done/
-      network/<b>/              composed maps (10) of a batch of shapes    [task compose-b]
-          members, Y, Y_pinv    (n, L, K), (n, K, L) in the unified latent space
-          _done/
+What the store holds -- node paths, array names, dimensions, dtypes -- is defined in
+:mod:`fmapflow.workflow.schema`; the public read API is :mod:`fmapflow.workflow.stored`.
 
 Who writes what.  The driver creates the root, ``shapes`` and every group node of the
 hierarchy before any task runs and is the only writer of metadata outside the task nodes.
@@ -52,6 +24,7 @@ import json
 import platform
 import shutil
 import time
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -62,17 +35,10 @@ from zarr.codecs import Crc32cCodec, ZstdCodec
 from ..config import Config
 from ..errors import InputError
 from ..log import get_logger
+from .schema import FORMAT, FORMAT_VERSION, READABLE_VERSIONS, NodeSpec
 
-__all__ = [
-    "FORMAT",
-    "FORMAT_VERSION",
-    "RunStore",
-    "digest",
-    "versions",
-]
+__all__ = ["MARKER", "RunStore", "digest", "versions"]
 
-FORMAT = "fmapflow-run-store"
-FORMAT_VERSION = 1
 MARKER = "_done"
 
 log = get_logger("fmapflow.workflow.store")
@@ -93,37 +59,18 @@ def digest(a: np.ndarray) -> str:
 
 def versions() -> dict[str, str]:
     """Versions of the software a run depends on (saved in the store)."""
-    import cvxpy
-    import dask
-    import distributed
-    import scipy
-    import trimesh
 
-    from .. import __version__
+    def installed(dist: str) -> str:
+        try:
+            return version(dist)
+        except PackageNotFoundError:
+            return "not installed"
 
-    return {
-        "fmapflow": __version__,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "zarr": zarr.__version__,
-        "dask": dask.__version__,
-        "distributed": distributed.__version__,
-        "trimesh": trimesh.__version__,
-        "cvxpy": cvxpy.__version__,
-    }
-
-
-def level_path(level: int, group: int) -> str:
-    return f"levels/{level}/{group}"
-
-
-def init_path(level: int, group: int, member: int) -> str:
-    return f"levels/{level}/{group}/init/{member}"
-
-
-def network_path(batch: int) -> str:
-    return f"network/{batch}"
+    out = {"python": platform.python_version()}
+    for dist in ("fmapflow", "numpy", "scipy", "zarr", "dask", "distributed", "trimesh",
+                 "cvxpy"):
+        out[dist] = installed(dist)
+    return out
 
 
 class RunStore:
@@ -148,10 +95,10 @@ class RunStore:
             raise InputError(f"{self.path}: cannot open the store: {exc}") from exc
         if meta.get("format") != FORMAT:
             raise InputError(f"{self.path}: not a fmapflow run store")
-        if meta.get("format_version") != FORMAT_VERSION:
+        if meta.get("format_version") not in READABLE_VERSIONS:
             raise InputError(
                 f"{self.path}: store format version {meta.get('format_version')} is not "
-                f"supported (this fmapflow writes version {FORMAT_VERSION})"
+                f"supported (this fmapflow reads versions {READABLE_VERSIONS})"
             )
         self.meta = meta
         self._mode = mode
@@ -236,20 +183,24 @@ class RunStore:
                 self.root.require_group(p)
 
     # -- task nodes ----------------------------------------------------------------------
-    def write_node(self, path: str, arrays: dict[str, np.ndarray], attrs: dict[str, Any]) -> None:
-        """Write a task's arrays, then its completion marker (last)."""
+    def write_node(self, path: str, spec: NodeSpec, arrays: dict[str, np.ndarray],
+                   attrs: dict[str, Any]) -> None:
+        """Write a task's arrays (checked against the node's schema ``spec``), then its
+        completion marker (last)."""
+        arrays = {name: np.asarray(a) for name, a in arrays.items()}
+        spec.check_complete(arrays)
+        dims = {name: spec.dimension_names(name, a) for name, a in arrays.items()}
         node = self.root.require_group(path)
         if MARKER in node:
             del node[MARKER]
         digests = {}
         for name, a in arrays.items():
-            a = np.asarray(a)
             if a.dtype.kind not in "biuf":
                 raise TypeError(f"{path}/{name}: only numeric arrays are stored ({a.dtype})")
-            chunks = _chunks(a)
             node.create_array(
-                name, shape=a.shape, dtype=a.dtype, chunks=chunks,
+                name, shape=a.shape, dtype=a.dtype, chunks=_chunks(a),
                 compressors=_compressors(), overwrite=True, fill_value=0,
+                dimension_names=dims[name],
             )[...] = a
             digests[name] = digest(a)
         node.create_group(MARKER, attributes={"digests": digests, **jsonable(attrs)},
@@ -294,10 +245,20 @@ class RunStore:
         return self.root[f"{path}/{name}"][rows]
 
     # -- driver-owned arrays -------------------------------------------------------------
-    def write_driver_array(self, path: str, a: np.ndarray) -> None:
+    def write_driver_array(self, path: str, spec: NodeSpec, a: np.ndarray) -> None:
+        """Write a driver-owned array ``<group>/<name>`` of the schema ``spec``."""
         a = np.asarray(a)
+        dims = spec.dimension_names(path.rsplit("/", 1)[-1], a)
         self.root.create_array(path, shape=a.shape, dtype=a.dtype, chunks=_chunks(a),
-                               compressors=_compressors(), overwrite=True, fill_value=0)[...] = a
+                               compressors=_compressors(), overwrite=True, fill_value=0,
+                               dimension_names=dims)[...] = a
+
+    def array_names(self, path: str) -> list[str]:
+        """Names of the arrays of a node (sorted)."""
+        try:
+            return sorted(self.root[path].array_keys())
+        except KeyError:
+            return []
 
     def has(self, path: str) -> bool:
         return path in self.root

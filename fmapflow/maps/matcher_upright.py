@@ -1,0 +1,65 @@
+"""The ``upright`` matcher: for +Y-up collections whose parts' proportions differ.
+
+Support surfaces aligned, heights warped monotonically (:mod:`fmapflow.maps.upright`), on
+the rigid matcher's per-shape data with surface normals.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..errors import InputError
+from .matcher import MatchData, Requirements, with_reverse
+from .matcher_rigid import RigidMatcher
+from .rigid import RigidShape, nearest_vertices
+from .upright import align_upright_pairs
+
+__all__ = ["UprightMatcher"]
+
+
+class UprightMatcher(RigidMatcher):
+    """Horizontal similarity x monotone height warp (:mod:`fmapflow.maps.upright`)."""
+
+    name = "upright"
+    summary = ("upright furniture whose parts' proportions differ (stools and bar chairs "
+               "among chairs): support surfaces aligned, heights warped; ~3x slower than "
+               "rigid")
+    requires = Requirements(upright=True)
+
+    def match(self, data: Sequence[MatchData], pairs, out, dist, *, n_candidates,
+              round_trip, options) -> None:
+        options = dict(options)
+        max_distance = options.pop("max_distance", None)
+        options.pop("k", None)
+        c = n_candidates
+        m = out.shape[1] // c
+        shapes = [d.payload for d in data]
+        need = with_reverse(pairs, round_trip)
+        try:
+            found = align_upright_pairs(shapes, need, k=c, **options)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        als = dict(zip(map(tuple, need.tolist()), found, strict=True))
+        for p, (i, j) in enumerate(map(tuple, pairs.tolist())):
+            src, dst = shapes[i], shapes[j]
+            for k, al in enumerate(als[(i, j)][:c]):
+                img = nearest_vertices(dst, al.apply(src.sample_points),
+                                       max_distance=max_distance)
+                cols = slice(k * m, k * m + img.size)
+                back = als[(j, i)] if round_trip is not None else []
+                if k < len(back):
+                    ok = img >= 0
+                    d = np.full(img.size, np.inf)
+                    d[ok] = np.linalg.norm(back[k].apply(dst.vertex_tree.data[img[ok]])
+                                           - src.sample_points[ok], axis=1)
+                    d *= src.radius / np.sqrt(data[i].area)  # normalized -> unit-area distance
+                    dist[p, cols] = d
+                    img = np.where(d <= round_trip, img, -1)
+                out[p, cols] = img
+
+    def from_arrays(self, arrays, index, shape, samples) -> RigidShape | None:
+        if "normals" not in arrays:  # stores of versions before the upright matcher
+            return None
+        return super().from_arrays(arrays, index, shape, samples)

@@ -1,0 +1,352 @@
+"""The public read API of a run store: :func:`open_store` -> :class:`StoredNetwork`.
+
+Everything a user (and the apps: transfer, co-segmentation, exploration, evaluation) reads
+from a finished run goes through :class:`StoredNetwork`: shape ids, the unified map network,
+each shape's reduced basis, functional maps ``X_st = Y_t^+ Y_s`` (eq. 4), vertex transfer
+and dense point maps, latent coordinates.  Vertex ids are those of the input files
+(0-based), as the CLI prints them.  Read-only: safe while nothing writes the store, and on
+a copy of it.
+
+Example
+-------
+>>> import fmapflow
+>>> run = fmapflow.open_store("out/demo/run.zarr")          # doctest: +SKIP
+>>> run.transfer(run.ids[0], run.ids[1], [0, 10, 200])      # doctest: +SKIP
+array([ 12,  40, 311])
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import FmapflowError, InputError
+from ..geometry import Shape, load_shape
+from ..maps.pointmap import fmap_to_pointmap
+from ..network.mapnet import MapNetwork
+from .schema import APP_CACHE, level_path, network_path
+from .store import RunStore
+
+__all__ = ["COMPOSE_BATCH", "StoredBasis", "StoredNetwork", "open_store", "stored_basis"]
+
+COMPOSE_BATCH = 512  # shapes per composition task (network/<b> holds shapes b*512...)
+
+
+@dataclass(frozen=True)
+class StoredBasis:
+    """The part of a :class:`~fmapflow.geometry.Basis` kept in the store.
+
+    Attributes
+    ----------
+    evecs : ndarray, shape (n_vertices, K)
+        Eigenfunctions at the cleaned mesh's vertices (float32 in the store).
+    evals : ndarray, shape (K,)
+        Eigenvalues (unit area).
+    mass : ndarray, shape (n_vertices,) or None
+        Lumped vertex masses of the basis (None in stores of format version 1).
+    """
+
+    evecs: np.ndarray
+    evals: np.ndarray
+    mass: np.ndarray | None = None
+
+    @property
+    def K(self) -> int:
+        return int(self.evecs.shape[1])
+
+    @property
+    def n_points(self) -> int:
+        return int(self.evecs.shape[0])
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.evecs.shape[0])
+
+
+def stored_basis(store: RunStore, group: int, position: int) -> StoredBasis:
+    """Basis of member ``position`` of level-1 group ``group``."""
+    node = level_path(1, group)
+    off = store.read(node, "offsets")["offsets"]
+    rows = slice(int(off[position]), int(off[position + 1]))
+    ev = store.root[f"{node}/evecs"][rows]
+    evals = store.root[f"{node}/evals"][position]
+    mass = (np.asarray(store.root[f"{node}/mass"][rows]) if store.has(f"{node}/mass")
+            else None)
+    return StoredBasis(evecs=np.asarray(ev, dtype=np.float64), evals=np.asarray(evals),
+                       mass=mass)
+
+
+def network_batches(st: RunStore) -> list[int]:
+    """Indices of the composition batches of a planned run."""
+    n = len(st.meta.get("shapes", {}).get("ids", []))
+    return list(range((n + COMPOSE_BATCH - 1) // COMPOSE_BATCH))
+
+
+def read_network(st: RunStore, *, verify: bool = True) -> MapNetwork:
+    """The unified map network of a finished run (see :func:`open_network`)."""
+    ids = st.meta.get("shapes", {}).get("ids")
+    if ids is None or "hierarchy" not in st.meta:
+        raise InputError(f"{st.path}: the run has not got past the scan; rerun it")
+    members, Ys, Yps = [], [], []
+    for b in network_batches(st):
+        node = network_path(b)
+        if st.finished(node, verify=verify) is None:
+            raise InputError(f"{st.path}: {node} is not finished; rerun the same command")
+        d = st.read(node, "members", "Y", "Y_pinv")
+        members.append(d["members"])
+        Ys.append(d["Y"])
+        Yps.append(d["Y_pinv"])
+    m = np.concatenate(members)
+    K = int(st.meta["config"]["basis_size"])
+    return MapNetwork(
+        Y=np.concatenate(Ys), Y_pinv=np.concatenate(Yps), basis_sizes=np.full(len(m), K),
+        shape_ids=[ids[int(i)] for i in m],
+        meta={"store": str(st.path), "levels": len(st.meta["hierarchy"]["levels"])},
+    )
+
+
+class StoredNetwork:
+    """A run store opened for reading (use :func:`open_store`).
+
+    Parameters
+    ----------
+    store : str, Path or RunStore
+    verify : bool
+        Check the digest of every network block when the network is first read.
+    """
+
+    def __init__(self, store: str | Path | RunStore, *, verify: bool = False):
+        self.store = store if isinstance(store, RunStore) else RunStore(store)
+        self._verify = verify
+        self._located: dict[str, tuple[int, int, int]] = {}
+
+    def __repr__(self) -> str:
+        return f"<StoredNetwork {self.path} ({len(self.ids)} shapes)>"
+
+    # -- what the run holds ---------------------------------------------------------------
+    @property
+    def path(self) -> Path:
+        return self.store.path
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        """The root metadata (config, versions, inputs, hierarchy, failures)."""
+        return self.store.meta
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """The resolved configuration of the run (``matcher`` and ``levels`` chosen)."""
+        return dict(self.meta.get("resolved") or self.meta["config"])
+
+    @property
+    def ids(self) -> list[str]:
+        """Ids of the shapes of the network (those set aside at the scan are absent)."""
+        return list(self.meta.get("shapes", {}).get("ids", []))
+
+    @property
+    def level1_groups(self) -> list[list[str]]:
+        """Shape ids of every level-1 group (as planned; set-aside shapes included)."""
+        ids = self.ids
+        return [[ids[s] for s in mem] for mem in self.meta["hierarchy"]["levels"][0]]
+
+    @cached_property
+    def network(self) -> MapNetwork:
+        """The unified map network, ``X_ij = Y_j^+ Y_i`` for every pair.
+
+        Raises
+        ------
+        InputError
+            If the run has not finished (``fmapflow status`` tells what is missing).
+        """
+        return read_network(self.store, verify=self._verify)
+
+    def locate(self, shape_id: str) -> tuple[int, int, int]:
+        """(shape index, level-1 group, position in it) of a shape id.
+
+        Raises
+        ------
+        InputError
+            No such shape, or the shape was set aside (with the reason).
+        """
+        sid = str(shape_id)
+        if sid not in self._located:
+            self._located[sid] = _locate(self.store, sid)
+        return self._located[sid]
+
+    def group_of(self, shape_id: str) -> int:
+        """The level-1 group of a shape."""
+        return self.locate(shape_id)[1]
+
+    def shape_path(self, shape_id: str) -> Path:
+        """The input file of a shape."""
+        s, _, _ = self.locate(shape_id)
+        return Path(self.meta["shapes"]["paths"][s])
+
+    def mesh(self, shape_id: str, *, check: bool = False) -> Shape:
+        """The shape's mesh, loaded and cleaned from its input file as the run did.
+
+        With ``check``, a mesh that cannot be read or whose cleaned vertex count differs
+        from the stored basis (the file changed since the run) is an InputError naming it.
+        """
+        path = self.shape_path(shape_id)
+        if not check:
+            return load_shape(path, shape_id=str(shape_id))
+        try:
+            shape = load_shape(path, shape_id=str(shape_id))
+        except FmapflowError as exc:
+            raise InputError(f"shape {shape_id!r}: cannot reload its mesh: {exc}") from None
+        n = self.basis(shape_id).n_vertices
+        if shape.n_vertices != n:
+            raise InputError(
+                f"shape {shape_id!r}: {path} has {shape.n_vertices} vertices after cleaning "
+                f"but the store has {n}: the file changed since the run")
+        return shape
+
+    @property
+    def descriptors(self) -> np.ndarray:
+        """D2 descriptors (N, 64) of the shapes, in :attr:`ids` order."""
+        return np.asarray(self.store.root["shapes/d2"][:], dtype=float)
+
+    # -- results of the apps kept in the store -----------------------------------------------
+    def cached(self, name: str, *arrays: str) -> tuple[dict[str, np.ndarray], dict] | None:
+        """Arrays and attributes of a finished ``apps/<name>`` node (None if absent)."""
+        node = f"apps/{name}"
+        done = self.store.finished(node)
+        return None if done is None else (self.store.read(node, *arrays), done)
+
+    def write_cached(self, name: str, arrays: dict[str, np.ndarray], attrs: dict) -> None:
+        """Keep an app's derived arrays in the store at ``apps/<name>`` (with a marker)."""
+        RunStore(self.path, mode="r+").write_node(f"apps/{name}", APP_CACHE, arrays, attrs)
+
+    # -- per shape ------------------------------------------------------------------------
+    def basis(self, shape_id: str) -> StoredBasis:
+        """The shape's reduced functional space (evecs at the cleaned vertices, evals,
+        mass)."""
+        _, g, p = self.locate(shape_id)
+        return stored_basis(self.store, g, p)
+
+    def vertex_ids(self, shape_id: str) -> np.ndarray:
+        """File vertex id of every row of :meth:`basis` ``.evecs`` (cleaning may drop
+        vertices)."""
+        _, g, p = self.locate(shape_id)
+        node = level_path(1, g)
+        off = self.store.read(node, "offsets")["offsets"]
+        return self.store.root[f"{node}/vertex_ids"][int(off[p]): int(off[p + 1])]
+
+    def samples(self, shape_id: str) -> np.ndarray:
+        """The shape's farthest-point samples (cleaned-mesh vertex indices)."""
+        _, g, p = self.locate(shape_id)
+        return np.asarray(self.store.read_rows(level_path(1, g), "samples", p))
+
+    def latent(self, shape_id: str) -> np.ndarray:
+        """``Y_i`` (L, K): the shape's functions -> the unified latent space (eq. 10)."""
+        net = self.network
+        i = net.index(str(shape_id))
+        return np.asarray(net.Y[i][:, : int(net.basis_sizes[i])])
+
+    # -- maps -----------------------------------------------------------------------------
+    def functional_map(self, source: str, target: str) -> np.ndarray:
+        """``X_st = Y_t^+ Y_s`` (K, K): source coefficients -> target coefficients."""
+        return self.network.map(str(source), str(target))
+
+    def _rows(self, shape_id: str, vertices) -> np.ndarray:
+        src_ids = self.vertex_ids(shape_id)
+        v = np.asarray(vertices, dtype=np.int64).ravel()
+        lookup = {int(x): k for k, x in enumerate(src_ids)}
+        bad = [int(x) for x in v if int(x) not in lookup]
+        if bad:
+            raise InputError(
+                f"source {shape_id!r}: vertex id(s) {bad[:5]} out of range or removed by "
+                f"cleaning (the file has ids 0..{int(src_ids.max())})"
+            )
+        return np.array([lookup[int(x)] for x in v], dtype=np.int64)
+
+    def transfer(self, source: str, target: str, vertices) -> np.ndarray:
+        """Image on ``target`` of source vertices through the network's functional map.
+
+        The image of vertex v is the target vertex whose spectral coordinates are nearest
+        to ``X_st`` applied to v's (:func:`fmapflow.maps.pointmap.fmap_to_pointmap`,
+        ``method="nn"``).
+
+        Parameters
+        ----------
+        source, target : str
+            Shape ids.
+        vertices : array_like of int
+            Vertex ids of the source file (0-based, as in the file).
+
+        Returns
+        -------
+        ndarray of int64
+            Vertex ids of the target file, one per source vertex.
+        """
+        self.network  # noqa: B018 -- an unfinished run fails here, before any look-up
+        self.locate(source), self.locate(target)
+        rows = self._rows(source, vertices)
+        bs, bt = self.basis(source), self.basis(target)
+        X = self.functional_map(source, target)
+        img = fmap_to_pointmap(X, bs.evecs[rows], bt.evecs, method="nn")
+        return self.vertex_ids(target)[img]
+
+    def pointwise_map(self, source: str, target: str) -> np.ndarray:
+        """The dense point map: target file vertex id of every source file vertex.
+
+        Returns
+        -------
+        ndarray of int64, shape (source file vertices,)
+            Entry v is the image of source vertex v; -1 for vertices removed by cleaning.
+        """
+        src_ids = self.vertex_ids(source)
+        out = np.full(int(src_ids.max()) + 1, -1, dtype=np.int64)
+        out[src_ids] = self.transfer(source, target, src_ids)
+        return out
+
+
+def open_store(path: str | Path, *, verify: bool = False) -> StoredNetwork:
+    """Open a run store for reading (:class:`StoredNetwork`).
+
+    Parameters
+    ----------
+    path : str or Path
+        The run's Zarr store (``fmapflow run --store``).
+    verify : bool
+        Verify the digests of the network blocks when they are first read.
+
+    Raises
+    ------
+    InputError
+        Not a fmapflow store, or an unsupported format version.
+    """
+    return StoredNetwork(path, verify=verify)
+
+
+def _locate(st: RunStore, shape_id: str) -> tuple[int, int, int]:
+    """(shape index, level-1 group, position in it) of a shape id."""
+    ids = st.meta["shapes"]["ids"]
+    try:
+        s = ids.index(str(shape_id))
+    except ValueError:
+        failed = {f["id"]: f["reason"] for f in st.meta["shapes"]["failures"]}
+        if str(shape_id) in failed:
+            raise InputError(
+                f"shape {shape_id!r} was set aside: {failed[str(shape_id)]}") from None
+        hint = ", ".join(ids[:3]) + (", ..." if len(ids) > 3 else "")
+        raise InputError(
+            f"{st.path}: no shape {shape_id!r} in this run (its {len(ids)} ids: {hint})"
+        ) from None
+    for g, mem in enumerate(st.meta["hierarchy"]["levels"][0]):
+        if s in mem:
+            node = level_path(1, g)
+            kept = st.read(node, "members")["members"]
+            hit = np.flatnonzero(kept == s)
+            if hit.size == 0:
+                m = st.marker(node) or {}
+                why = [f["reason"] for f in m.get("summary", {}).get("failed", [])
+                       if f["id"] == str(shape_id)]
+                raise InputError(f"shape {shape_id!r} was set aside: {why[0] if why else '?'}")
+            return s, g, int(hit[0])
+    raise InputError(f"{st.path}: shape {shape_id!r} is in no group")  # pragma: no cover
