@@ -15,10 +15,9 @@ from fmapflow.maps.correspondence import (
     least_squares_map,
     normalize_correspondences,
     read_point_correspondences,
-    stack_pair_correspondences,
     write_point_correspondences,
 )
-from fmapflow.network.data import PairCorrespondences
+from fmapflow.network.data import PairCorrespondences, stack_pair_correspondences
 
 
 def _planted(rng, Ki=10, Kj=8, m=40):

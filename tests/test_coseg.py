@@ -9,9 +9,6 @@ import numpy as np
 import pytest
 
 from fmapflow.apps.coseg import (
-    _expansion_move,
-    _mincut_pymaxflow,
-    _mincut_scipy,
     alpha_expansion,
     brute_force_potts,
     consistent_parts,
@@ -32,6 +29,7 @@ from fmapflow.apps.coseg import (
     spherical_kmeans,
     unary_potentials,
 )
+from fmapflow.apps.mrf import _expansion_move, _mincut_pymaxflow, _mincut_scipy
 
 BACKENDS = ["scipy"] + (["pymaxflow"] if have_pymaxflow() else [])
 MINCUT = {"scipy": _mincut_scipy, "pymaxflow": _mincut_pymaxflow}

@@ -232,17 +232,13 @@ def test_uniform_curvature_gives_the_area_measure(run, monkeypatch, tmp_path):
     # a mass-orthonormal basis (up to the kNN basis' surface samples)
     import shutil
 
-    import fmapflow.geometry as G
-
     store, ids = run
     copy = tmp_path / "run.zarr"
     shutil.copytree(store, copy)
     shutil.rmtree(copy / "apps", ignore_errors=True)  # measures another test cached
-    monkeypatch.setattr(G, "mean_curvature", lambda V, F: np.ones(len(V)))
+    monkeypatch.setattr(E, "mean_curvature", lambda V, F: np.ones(len(V)))
     H = E.shape_measures(copy, measure="curvature")
-    from fmapflow.workflow.access import open_network
-
-    net = open_network(copy)
+    net = open_store(copy).network
     assert len(net.shape_ids) == H.shape[0] == len(ids)
     # relative to the vertex quadrature of the area measure: the identity to round-off
     assert np.abs(H - np.eye(K)[None]).max() < 1e-8

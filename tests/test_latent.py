@@ -9,7 +9,6 @@ from fmapflow.errors import InputError
 from fmapflow.network.latent import (
     _balance,
     _colmask,
-    _frames,
     _Linearization,
     extract_latent,
     initial_latent,
@@ -18,6 +17,7 @@ from fmapflow.network.latent import (
     latent_objective,
     pinv_differential,
 )
+from fmapflow.network.pinv import _frames
 from fmapflow.synth.planted import planted_network
 
 

@@ -16,13 +16,13 @@ from fmapflow.network.data import PairCorrespondences, default_lambda
 from fmapflow.network.recovery import (
     AdmmState,
     RecoveryResult,
-    _svt,
     embed_shapes,
     graph_blocks,
     map_block,
     objective,
     recover_maps,
 )
+from fmapflow.network.recovery.svt import _svt
 from fmapflow.synth.planted import planted_network
 
 

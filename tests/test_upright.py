@@ -9,6 +9,7 @@ import trimesh
 from fmapflow.errors import InputError
 from fmapflow.geometry import shape_from_arrays
 from fmapflow.maps.initial import match_samples, prepare_matching
+from fmapflow.maps.matcher import MatchData
 from fmapflow.maps.rigid import (
     align_pair,
     rigid_correspondences,
@@ -160,10 +161,8 @@ def test_upright_of_a_copy_is_the_identity():
 def _data(rigids, matcher):
     """MatchData-like inputs of match_samples from RigidShapes (via prepare_matching's
     dataclass)."""
-    from fmapflow.maps.initial import MatchData
-
-    return [MatchData(shape_id=r.id, matcher=matcher, samples=r.sample_ids, rigid=r,
-                      spectral=None, n_vertices=r.n_vertices, area=r.area) for r in rigids]
+    return [MatchData(shape_id=r.id, matcher=matcher, samples=r.sample_ids, payload=r,
+                      n_vertices=r.n_vertices, area=r.area) for r in rigids]
 
 
 def test_upright_matcher_round_trip_candidates_and_errors(chair_and_bar_chair):
@@ -172,7 +171,7 @@ def test_upright_matcher_round_trip_candidates_and_errors(chair_and_bar_chair):
               shape_from_arrays(w, g.faces, shape_id="bar")]
     data = [prepare_matching(s, r.sample_ids, matcher="upright", seed=k)
             for k, (s, r) in enumerate(zip(shapes, (src, dst), strict=True))]
-    assert data[0].matcher == "upright" and data[0].rigid.normals is not None
+    assert data[0].matcher == "upright" and data[0].payload.normals is not None
     M, dist = match_samples(data, np.array([[0, 1]]), round_trip=0.05, n_candidates=2,
                             return_round_trip=True)
     m = len(src.sample_ids)

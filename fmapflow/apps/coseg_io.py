@@ -43,11 +43,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib import colormaps
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from ..errors import InputError
 from ..geometry.mesh import read_trimesh
 from ..workflow.store import jsonable
 from ..workflow.stored import StoredNetwork
+from . import render as R
 from .coseg import cosegment, face_adjacency
 from .explore import _store
 
@@ -159,8 +162,6 @@ def cosegment_run(store, *, threshold: float = 0.9, smoothness: float = 1.0,
 
 
 def _palette(n: int) -> np.ndarray:
-    from matplotlib import colormaps
-
     cmap = colormaps["tab10" if n <= 10 else "tab20"]
     return np.array([cmap(k % cmap.N)[:3] for k in range(max(n, 1))])
 
@@ -172,10 +173,6 @@ def render_labels(meshes, labels, titles, path, *, n_labels: int, ncols: int | N
 
     Like :func:`fmapflow.apps.render.render_gallery` (same view, shading and face
     subsampling), with a categorical palette instead of one highlight colour."""
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-    from . import render as R
-
     if not meshes:
         raise InputError("render_labels: no meshes")
     max_faces = R.MAX_FACES if max_faces is None else int(max_faces)

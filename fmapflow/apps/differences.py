@@ -27,10 +27,11 @@ from ``X_ij^T = Y_i^T Y_j^{+T}``.)  The latent vector ``Y_i g`` does not depend 
 :func:`difference_vectors` gets ``D_ij g`` for every shape j from a few batched
 matrix-vector products, never forming the N^2 maps.
 
-Inner products.  Bases of :mod:`fmapflow.geometry.basis` are mass-orthonormal, so the area
-inner product in coefficients is the identity (:func:`area_inner_products`); pass ``H=None``
-for it.  :func:`curvature_inner_product` builds the weighted measure ``int f g w`` (the paper
-uses ``w = |mean curvature|`` for Figure 11) and :func:`conformal_inner_product` the Dirichlet
+Inner products (built in :mod:`fmapflow.apps.inner_products`, re-exported here).  Bases of
+:mod:`fmapflow.geometry.basis` are mass-orthonormal, so the area inner product in
+coefficients is the identity (:func:`area_inner_products`); pass ``H=None`` for it.
+:func:`curvature_inner_product` builds the weighted measure ``int f g w`` (the paper uses
+``w = |mean curvature|`` for Figure 11) and :func:`conformal_inner_product` the Dirichlet
 form of Rustamov's conformal difference (``kind="conformal"``).
 
 Network functions take ``H`` as one of
@@ -50,9 +51,12 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
+from scipy.cluster.vq import kmeans2
 
 from ..errors import InputError
+from .inner_products import area_inner_products, conformal_inner_product, curvature_inner_product
 
+# The inner-product builders live in .inner_products; re-exported (callers import them here).
 __all__ = [
     "area_inner_products",
     "curvature_inner_product",
@@ -75,100 +79,6 @@ _KINDS = ("area", "conformal")
 # kernel (the constants, eigenvalue 0 up to round-off) must be dropped, not inverted.
 _CONFORMAL_RTOL = 1e-8
 _SYM_RTOL = 1e-6
-
-
-# ------------------------------------------------------------------------------------------
-# Inner products
-
-
-def area_inner_products(K: int) -> np.ndarray:
-    """Area inner product in the coefficients of a mass-orthonormal basis.
-
-    ``<f, g> = int f g dA = a_f^T a_g`` because ``evecs.T @ diag(mass) @ evecs = I``, so the
-    matrix is the identity.
-
-    Parameters
-    ----------
-    K : int
-        Basis size (> 0).
-
-    Returns
-    -------
-    ndarray, shape (K, K)
-        The identity.
-    """
-    if isinstance(K, bool) or not isinstance(K, int | np.integer) or int(K) < 1:
-        raise InputError(f"K must be a positive integer, got {K!r}")
-    return np.eye(int(K))
-
-
-def curvature_inner_product(basis, weights) -> np.ndarray:
-    """Inner product ``<f, g> = int f g w dA`` of a per-point weight ``w``, in coefficients.
-
-    ``H = Phi^T diag(mass * w) Phi`` with ``Phi = basis.evecs``.  The paper (Figure 11) uses
-    ``w = |H(x)|``, the absolute mean curvature, so that interpolation of Windsor chairs
-    ignores beam radii.  ``w = 1`` gives the identity (area measure).
-
-    Parameters
-    ----------
-    basis : Basis
-        Anything with ``evecs`` (n_points, K) and ``mass`` (n_points,); for a kNN basis with
-        surface samples, ``interpolation`` (n_points, n_vertices) is used to extend vertex
-        weights to the samples.
-    weights : array_like, shape (n_points,) or (n_vertices,)
-        Finite, non-negative weight per point (pass ``np.abs(mean_curvature)``), or per mesh
-        vertex.
-
-    Returns
-    -------
-    ndarray, shape (K, K)
-        Symmetric positive semi-definite.  ``kind="area"`` differences need it positive
-        definite: a weight that vanishes where some basis function lives makes it singular.
-
-    Raises
-    ------
-    InputError
-        Wrong length, NaN/inf or negative weights.
-    """
-    Phi = np.asarray(basis.evecs, dtype=float)
-    mass = np.asarray(basis.mass, dtype=float)
-    w = np.asarray(weights, dtype=float)
-    n_points = Phi.shape[0]
-    if w.ndim != 1:
-        raise InputError(f"weights must be 1-D, got shape {w.shape}")
-    if w.shape[0] != n_points:
-        nv = getattr(basis, "n_vertices", None)
-        interp = getattr(basis, "interpolation", None)
-        if nv is not None and interp is not None and w.shape[0] == nv:
-            w = np.asarray(interp @ w, dtype=float).ravel()
-        else:
-            raise InputError(
-                f"weights have length {w.shape[0]}, expected {n_points} (points)"
-                + (f" or {nv} (vertices)" if nv is not None else "")
-            )
-    if not np.all(np.isfinite(w)):
-        raise InputError("weights hold NaN or inf")
-    if np.any(w < 0):
-        raise InputError("weights must be non-negative (pass np.abs(mean_curvature))")
-    H = Phi.T @ ((mass * w)[:, None] * Phi)
-    return 0.5 * (H + H.T)
-
-
-def conformal_inner_product(basis) -> np.ndarray:
-    """Dirichlet form ``<f, g> = int grad f . grad g`` in coefficients: ``diag(evals)``.
-
-    For a mass-orthonormal Laplacian eigenbasis ``Phi^T W Phi = diag(evals)``.  Use with
-    ``kind="conformal"`` (Rustamov et al. 2013's conformal shape difference); it is singular
-    (constants), which the conformal kind handles with a pseudo-inverse.
-
-    Returns
-    -------
-    ndarray, shape (K, K)
-    """
-    ev = np.asarray(basis.evals, dtype=float)
-    if ev.ndim != 1 or not np.all(np.isfinite(ev)):
-        raise InputError("basis.evals must be a finite 1-D array")
-    return np.diag(np.maximum(ev, 0.0))
 
 
 # ------------------------------------------------------------------------------------------
@@ -205,8 +115,8 @@ def shape_difference(X_ij, H_i=None, H_j=None, *, kind: str = "area") -> np.ndar
     kind = _check_kind(kind)
     X = _finite_matrix(X_ij, "X_ij")
     Kj, Ki = X.shape
-    Hi = _inner(H_i, Ki, "H_i", kind, allow_none=True)
-    Hj = _inner(H_j, Kj, "H_j", kind, allow_none=True)
+    Hi = _inner(H_i, Ki, "H_i", kind)
+    Hj = _inner(H_j, Kj, "H_j", kind)
     M = X.T @ (X if Hj is None else Hj @ X)
     return M if Hi is None else _inverse_apply(Hi, M, kind, "H_i")
 
@@ -529,8 +439,6 @@ def classify(descriptors, k: int, seed: int = 0, *, n_iter: int = 50):
     labels : ndarray of int, shape (N,)
     centroids : ndarray, shape (k, d)
     """
-    from scipy.cluster.vq import kmeans2
-
     X = np.asarray(descriptors, dtype=float)
     if X.ndim != 2 or X.shape[0] == 0 or X.shape[1] == 0:
         raise InputError(f"descriptors must have shape (N, d) with N, d > 0, got {X.shape}")
@@ -558,12 +466,14 @@ def classify(descriptors, k: int, seed: int = 0, *, n_iter: int = 50):
 
 
 def _check_kind(kind) -> str:
+    """``kind`` if it is one of ``_KINDS``, else InputError."""
     if kind not in _KINDS:
         raise InputError(f"kind must be one of {_KINDS}, got {kind!r}")
     return kind
 
 
 def _finite_matrix(A, name: str) -> np.ndarray:
+    """``A`` as a finite, non-empty 2-D float array, else InputError."""
     try:
         A = np.asarray(A, dtype=float)
     except (TypeError, ValueError):
@@ -576,13 +486,15 @@ def _finite_matrix(A, name: str) -> np.ndarray:
 
 
 def _symmetric(H: np.ndarray, name: str) -> np.ndarray:
+    """Symmetric part of H (..., K, K); InputError if H is not symmetric to ``_SYM_RTOL``."""
     scale = float(np.abs(H).max(initial=0.0))
     if np.abs(H - np.swapaxes(H, -1, -2)).max(initial=0.0) > _SYM_RTOL * max(scale, 1e-300):
         raise InputError(f"{name} must be symmetric")
     return 0.5 * (H + np.swapaxes(H, -1, -2))
 
 
-def _inner(H, K: int, name: str, kind: str, *, allow_none: bool):
+def _inner(H, K: int, name: str, kind: str):
+    """One inner product ``H`` (K, K), checked and symmetrized; None stays None (identity)."""
     if H is None:
         if kind == "conformal":
             raise InputError(f"kind='conformal' needs the Dirichlet form {name}, got None")
@@ -660,6 +572,7 @@ def _is_matrix_like(H) -> bool:
 
 
 def _shape(net, s, name: str) -> int:
+    """Index of shape ``s`` (index or id) in ``net``, else InputError."""
     try:
         return net.index(s)
     except (KeyError, IndexError, TypeError) as exc:
@@ -667,6 +580,7 @@ def _shape(net, s, name: str) -> int:
 
 
 def _targets(net, targets) -> np.ndarray:
+    """Shape indices (M,) of ``targets`` (default all shapes)."""
     if targets is None:
         return np.arange(net.n_shapes)
     if isinstance(targets, str | bytes) or not isinstance(targets, Sequence | np.ndarray):
@@ -678,6 +592,7 @@ def _targets(net, targets) -> np.ndarray:
 
 
 def _vector(net, i: int, g, name: str) -> np.ndarray:
+    """``g`` as a finite float vector (K_i,) of shape i's coefficients, else InputError."""
     Ki = int(net.basis_sizes[i])
     try:
         g = np.asarray(g, dtype=float)
@@ -691,6 +606,7 @@ def _vector(net, i: int, g, name: str) -> np.ndarray:
 
 
 def _top(top):
+    """``top`` as a positive int, or None (keep all)."""
     if top is None:
         return None
     if isinstance(top, bool) or not isinstance(top, int | np.integer) or top < 1:

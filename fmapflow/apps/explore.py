@@ -26,6 +26,7 @@ are comparable (rankings do not depend on the scale: every score is linear in g)
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -562,8 +563,6 @@ def _gallery_of(st, net, reg: Region, ids, titles, path, *, first_titles, suptit
 
 
 def _write_json(path: Path, obj) -> Path:
-    import json
-
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(obj, indent=2))
     return path

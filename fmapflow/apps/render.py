@@ -15,6 +15,10 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib import colormaps
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from ..errors import InputError
 
@@ -27,9 +31,6 @@ _LIGHT = np.array([0.35, 0.8, 0.5]) / np.linalg.norm([0.35, 0.8, 0.5])
 
 
 def _figure(width: float, height: float, dpi: int):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     fig = Figure(figsize=(width, height), dpi=dpi)
     FigureCanvasAgg(fig)
     return fig
@@ -83,8 +84,6 @@ def _subsample(n_faces: int, mask, max_faces: int, seed: int) -> np.ndarray:
 
 
 def _draw_mesh(ax, V, F, mask, *, max_faces: int, seed: int, elev: float, azim: float):
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
     n_all = len(F)
     keep = _subsample(n_all, mask, max_faces, seed)
     F = F[keep]
@@ -227,8 +226,6 @@ def scatter_plot(
         raise InputError(f"{len(labels)} labels for {len(P)} points")
     if names is not None and len(names) != len(P):
         raise InputError(f"{len(names)} names for {len(P)} points")
-    from matplotlib import colormaps
-
     fig = _figure(6.4, 4.8, dpi)
     ax = fig.add_subplot(1, 1, 1)
     uniq = sorted(set(labels), key=str)

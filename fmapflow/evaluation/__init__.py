@@ -4,7 +4,7 @@
   co-segmentation accuracy, Rand index.
 * :mod:`.geodesic` -- geodesic distances from a few sources (Dijkstra, heat method).
 * :mod:`.datasets` -- the shared benchmark data (SHREC'07/BIM, COSEG chairs, camel).
-* :mod:`.plots` -- headless PNG plots (imported lazily: it loads matplotlib).
+* :mod:`.plots` -- headless PNG plots.
 """
 
 from .datasets import (
@@ -30,6 +30,7 @@ from .metrics import (
     segment_alignment_error,
     symmetric_correspondence_errors,
 )
+from .plots import plot_kim_curves
 
 __all__ = [
     "KIM_THRESHOLDS",
@@ -55,12 +56,3 @@ __all__ = [
     "shrec07_class",
     "symmetric_correspondence_errors",
 ]
-
-
-def __getattr__(name):
-    # matplotlib is only imported when a plot is requested.
-    if name == "plot_kim_curves":
-        from .plots import plot_kim_curves
-
-        return plot_kim_curves
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
+import trimesh
 from scipy.sparse.csgraph import connected_components
 
 from ..conventions import sort_shape_ids
@@ -245,8 +246,6 @@ class Shape:
 
     def to_trimesh(self):
         """The shape as a ``trimesh.Trimesh`` (no processing, same vertex and face order)."""
-        import trimesh
-
         return trimesh.Trimesh(vertices=self.vertices, faces=self.faces, process=False)
 
 
@@ -362,8 +361,6 @@ def shape_id_from_path(path: str | Path) -> str:
 def read_trimesh(path: Path):
     """The triangle mesh of a file as trimesh loads it (unprocessed: vertex and face order
     kept); ShapeError naming the file if it holds none."""
-    import trimesh
-
     try:
         loaded = trimesh.load(str(path), force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types for a bad file

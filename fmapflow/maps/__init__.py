@@ -7,7 +7,6 @@ from .correspondence import (
     least_squares_map,
     normalize_correspondences,
     read_point_correspondences,
-    stack_pair_correspondences,
     write_point_correspondences,
 )
 from .functional import part_correspondences, point_correspondences
@@ -47,7 +46,6 @@ __all__ = [
     "read_point_correspondences",
     "rigid_correspondences",
     "rigid_shape",
-    "stack_pair_correspondences",
     "write_point_correspondences",
     "AUTO",
     "MATCHERS",

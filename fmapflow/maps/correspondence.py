@@ -33,7 +33,7 @@ from __future__ import annotations
 import csv
 import io
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,13 +42,11 @@ import numpy as np
 from ..errors import InputError
 from ..io import read_npz, require_keys
 from ..log import get_logger
-from ..network.data import PairCorrespondences
 
 __all__ = [
     "normalize_correspondences",
     "functional_correspondences",
     "least_squares_map",
-    "stack_pair_correspondences",
     "PointCorrespondences",
     "POINT_CORR_COLUMNS",
     "read_point_correspondences",
@@ -188,60 +186,6 @@ def least_squares_map(C: np.ndarray, D: np.ndarray, *, reg: float = 0.0) -> np.n
         B = np.vstack([B, np.zeros((Ki, D.shape[0]))])
     Xt, *_ = np.linalg.lstsq(A, B, rcond=None)
     return Xt.T
-
-
-def stack_pair_correspondences(
-    pairs,
-    C_list: Sequence[np.ndarray],
-    D_list: Sequence[np.ndarray],
-    *,
-    basis_sizes=None,
-    normalize: bool = True,
-    source: str = "<pairs>",
-) -> PairCorrespondences:
-    """Assemble per-pair correspondences into the network solvers' input container.
-
-    Parameters
-    ----------
-    pairs : array_like of int, shape (P, 2)
-        Row ``(i, j)``: the correspondences of entry p go from shape i to shape j.
-    C_list : sequence of P arrays, shape (K_i, m_p)
-    D_list : sequence of P arrays, shape (K_j, m_p)
-        Per-pair functional correspondences; m_p may differ between pairs (the container
-        zero-pads, and zero columns are no-ops in (7)).
-    basis_sizes : array_like of int, shape (N,), optional
-        K_i per shape (required when shapes have different basis sizes).
-    normalize : bool
-        Normalize each pair with :func:`normalize_correspondences` first (section 2.1).
-    source : str
-        Name used in error messages.
-
-    Returns
-    -------
-    PairCorrespondences
-        See :meth:`fmapflow.network.data.PairCorrespondences.from_arrays`.
-
-    Raises
-    ------
-    InputError
-        On inconsistent input, naming ``source`` and the entry.
-    """
-    C_list, D_list = list(C_list), list(D_list)
-    if len(C_list) != len(D_list):
-        raise InputError(f"{source}: {len(C_list)} C arrays but {len(D_list)} D arrays")
-    if normalize:
-        Cn, Dn = [], []
-        for p, (c, d) in enumerate(zip(C_list, D_list, strict=True)):
-            try:
-                c, d = normalize_correspondences(c, d)
-            except ValueError as exc:
-                raise InputError(f"{source}: pair {p}: {exc}") from None
-            Cn.append(c)
-            Dn.append(d)
-        C_list, D_list = Cn, Dn
-    return PairCorrespondences.from_arrays(
-        pairs, C_list, D_list, basis_sizes=basis_sizes, source=source
-    )
 
 
 # --------------------------------------------------------------------------------------

@@ -40,7 +40,8 @@ Two implementations: :func:`align_upright` (one pair, k-d trees and
 pairs as one array program with the rigid matcher's voxel-grid look-ups and a closed-form
 warp solver; what :func:`fmapflow.maps.initial.match_samples` uses).  On the COSEG chairs
 (``benchmarks/bench_upright.py``) they take 88.9 and 13.7 ms per pair for the same
-accuracy (0.884 and 0.890 label agreement), the rigid matcher 4.7 ms.
+accuracy (0.884 and 0.890 label agreement), the rigid matcher 4.7 ms.  The height warp
+(model, fit and batched solver) is in :mod:`fmapflow.maps.upright_warp`.
 """
 
 from __future__ import annotations
@@ -49,10 +50,18 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import lsq_linear, nnls
 from scipy.spatial import cKDTree
 
-from .rigid import RigidShape, _Stack
+from .rigid_data import RigidShape, _Stack
+from .upright_warp import (
+    HeightWarp,
+    _fit_warp,
+    _height_range,
+    _solve_warps,
+    _start_warp,
+    _warp_eval,
+    _warp_inverse,
+)
 
 __all__ = [
     "HeightWarp",
@@ -62,41 +71,6 @@ __all__ = [
     "align_upright",
     "align_upright_pairs",
 ]
-
-
-@dataclass(frozen=True)
-class HeightWarp:
-    """A monotone piecewise-linear map of heights, extended linearly beyond its knots.
-
-    Attributes
-    ----------
-    knots : ndarray, shape (k + 1,)
-        Increasing source heights.
-    values : ndarray, shape (k + 1,)
-        Their target heights (non-decreasing).
-    """
-
-    knots: np.ndarray
-    values: np.ndarray
-
-    @property
-    def slopes(self) -> np.ndarray:
-        """``(k,)`` slopes of the pieces."""
-        return np.diff(self.values) / np.diff(self.knots)
-
-    def __call__(self, y: np.ndarray) -> np.ndarray:
-        y = np.asarray(y, dtype=float)
-        s = self.slopes
-        out = np.interp(y, self.knots, self.values)
-        lo, hi = y < self.knots[0], y > self.knots[-1]
-        out[lo] = self.values[0] + s[0] * (y[lo] - self.knots[0])
-        out[hi] = self.values[-1] + s[-1] * (y[hi] - self.knots[-1])
-        return out
-
-    def slope_at(self, y: np.ndarray) -> np.ndarray:
-        """Slope of the piece holding every height ``y``."""
-        k = np.searchsorted(self.knots, np.asarray(y, dtype=float), side="right") - 1
-        return self.slopes[np.clip(k, 0, len(self.knots) - 2)]
 
 
 @dataclass(frozen=True)
@@ -192,26 +166,6 @@ def support_heights(
     return np.asarray(out)
 
 
-#: Least height span of a warp's knots (normalized frame: RMS radius 1): a flat shape
-#: (a rug, a panel lying down) gets well-defined knots instead of a division by zero.
-_MIN_SPAN = 1e-3
-
-
-def _height_range(points: np.ndarray, up: int) -> tuple[float, float]:
-    lo, hi = float(points[:, up].min()), float(points[:, up].max())
-    return lo, max(hi, lo + _MIN_SPAN)
-
-
-def _start_warp(lo, hi, ys, yt, lo_t, hi_t, n_knots, min_slope=0.05) -> HeightWarp:
-    knots = np.linspace(lo, hi, n_knots + 1)
-    if ys is None:  # ends: floor onto floor, top onto top
-        slope = (hi_t - lo_t) / (hi - lo)
-    else:  # floor onto floor, support onto support
-        slope = (yt - lo_t) / max(ys - lo, 1e-9 * (hi - lo))
-    # a flat target, or a support at floor level: no fold, no zero slope
-    return HeightWarp(knots, lo_t + (knots - lo) * max(slope, min_slope))
-
-
 def _fit_horizontal(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
     """2-D similarity ``b ~ s R a + t`` (proper rotation, symmetric scale estimate)."""
     ma, mb = a.mean(axis=0), b.mean(axis=0)
@@ -222,26 +176,6 @@ def _fit_horizontal(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, np
     R = U @ Vt
     s = float(np.sqrt(np.sum(B * B) / max(np.sum(A * A), 1e-300)))
     return R, s, mb - s * R @ ma
-
-
-def _fit_warp(ya, yb, knots, *, min_slope, smoothness) -> HeightWarp:
-    """Least-squares monotone warp ``yb ~ w(ya)`` (bounded slopes, smooth)."""
-    d = np.diff(knots)
-    k = len(d)
-    # w(y) = c + sum_q slope_q * clip(y - knot_q, 0, d_q): slopes are the unknowns
-    Z = np.clip(ya[:, None] - knots[None, :-1], 0.0, d[None, :])
-    Z[:, 0] += np.minimum(ya - knots[0], 0.0)  # linear below the first knot
-    Z[:, -1] += np.maximum(ya - knots[-1], 0.0)  # and above the last
-    A = np.hstack([np.ones((len(ya), 1)), Z])
-    # smoothness rows: neighbouring slopes alike, scaled with the data size
-    w = smoothness * np.sqrt(len(ya)) * float(np.mean(d))
-    S = np.zeros((k - 1, k + 1))
-    idx = np.arange(k - 1)
-    S[idx, 1 + idx], S[idx, 2 + idx] = w, -w
-    res = lsq_linear(np.vstack([A, S]), np.concatenate([yb, np.zeros(k - 1)]),
-                     bounds=(np.r_[-np.inf, np.full(k, min_slope)], np.inf), method="bvls")
-    c, slopes = res.x[0], res.x[1:]
-    return HeightWarp(knots, c + np.concatenate([[0.0], np.cumsum(slopes * d)]))
 
 
 def fit_upright(
@@ -383,6 +317,38 @@ def align_upright(
     n = min(int(n_points), len(src.points), len(dst.points))
     X, NX = src.points[:n], src.normals[:n]
     Y, NY = dst.points[:n], dst.normals[:n]
+    inits = _reference_starts(X, NX, Y, NY, up=up, n_knots=int(n_knots), n_support=n_support,
+                              turns=turns)
+    n_fine = len(inits)
+    if coarse_iterations > 0 and len(inits) > max(int(k), 2):
+        nc = min(int(coarse_points), n)
+        inits = [fit_upright(X[:nc], NX[:nc], Y[:nc], NY[:nc], a,
+                             iterations=int(coarse_iterations), **options) for a in inits]
+        n_fine = max(int(k), 2)
+    order = _ranked(range(len(inits)), [a.residual for a in inits], 0, margin)
+    fine = [fit_upright(X, NX, Y, NY, inits[q], iterations=int(iterations), **options)
+            for q in order[:n_fine]]
+    pref = order.index(0) if 0 in order[:n_fine] else None
+    results = ([fine[q] for q in _ranked(range(len(fine)), [a.residual for a in fine], pref,
+                                         margin)]
+               + [inits[q] for q in order[n_fine:]])
+    return results[: max(int(k), 1)]
+
+
+def _ranked(idx, residual, pref, margin: float) -> list:
+    """``idx`` by ``residual[q]``; the preferred ``pref`` first unless clearly beaten.
+
+    ``pref`` may be None (no preference) or absent from ``idx``.
+    """
+    order = sorted(idx, key=lambda q: residual[q])
+    if pref in order and residual[pref] <= (1.0 + margin) * residual[order[0]]:
+        order = [pref] + [q for q in order if q != pref]
+    return order
+
+
+def _reference_starts(X, NX, Y, NY, *, up: int, n_knots: int, n_support: int,
+                      turns: int) -> list[UprightAlignment]:
+    """Starts of :func:`align_upright`, the preferred one first (residual ``inf``)."""
     h = _horizontal(up)
     lo, hi = _height_range(X, up)
     lo_t, hi_t = _height_range(Y, up)
@@ -399,30 +365,10 @@ def align_upright(
         deg = 360.0 * turn / max(int(turns), 1)
         R0 = _rotation2(deg)
         for label, ys, yt in starts:
-            warp = _start_warp(lo, hi, ys, yt, lo_t, hi_t, int(n_knots))
+            warp = _start_warp(lo, hi, ys, yt, lo_t, hi_t, n_knots)
             inits.append(UprightAlignment(up, R0, s0, ct - s0 * R0 @ cs, warp, np.inf,
                                           label + (f"@{deg:g}" if turn else "")))
-
-    def ranked(results, pref):
-        # by residual; the preferred start first unless clearly beaten
-        order = sorted(range(len(results)), key=lambda q: results[q].residual)
-        if pref is not None and (results[pref].residual
-                                 <= (1.0 + margin) * results[order[0]].residual):
-            order = [pref] + [q for q in order if q != pref]
-        return order
-
-    n_fine = len(inits)
-    if coarse_iterations > 0 and len(inits) > max(int(k), 2):
-        nc = min(int(coarse_points), n)
-        inits = [fit_upright(X[:nc], NX[:nc], Y[:nc], NY[:nc], a,
-                             iterations=int(coarse_iterations), **options) for a in inits]
-        n_fine = max(int(k), 2)
-    order = ranked(inits, 0)
-    fine = [fit_upright(X, NX, Y, NY, inits[q], iterations=int(iterations), **options)
-            for q in order[:n_fine]]
-    pref = order.index(0) if 0 in order[:n_fine] else None
-    results = [fine[q] for q in ranked(fine, pref)] + [inits[q] for q in order[n_fine:]]
-    return results[: max(int(k), 1)]
+    return inits
 
 
 # --------------------------------------------------------------------------------------
@@ -433,76 +379,6 @@ def align_upright(
 def _rot(R: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Batched ``x @ R^T``: R (B, 2, 2), x (B, n, 2)."""
     return np.matmul(x, R.transpose(0, 2, 1))
-
-
-def _warp_eval(y, lo, step, values, slopes):
-    """Batched warps on uniform knots: heights (B, n) -> (warped (B, n), slopes (B, n))."""
-    k = slopes.shape[1]
-    q = np.clip(((y - lo[:, None]) / step[:, None]).astype(np.intp), 0, k - 1)
-    q = np.where(y < lo[:, None], 0, q)  # truncation toward zero below the first knot
-    v0 = np.take_along_axis(values, q, axis=1)
-    sl = np.take_along_axis(slopes, q, axis=1)
-    return v0 + sl * (y - (lo[:, None] + q * step[:, None])), sl
-
-
-def _warp_inverse(z, lo, step, values, slopes):
-    """Inverse of the batched warps (every slope positive): (B, n) -> (B, n)."""
-    k = slopes.shape[1]
-    q = np.sum(z[:, :, None] >= values[:, None, 1:k], axis=2)
-    v0 = np.take_along_axis(values, q, axis=1)
-    sl = np.take_along_axis(slopes, q, axis=1)
-    return lo[:, None] + q * step[:, None] + (z - v0) / sl
-
-
-def _solve_warps(ya, yb, w, lo, step, k, *, min_slope, smoothness):
-    """Batched :func:`_fit_warp` with weights, on uniform knots.
-
-    Per problem: ``min sum_m w_m (c + Z_m s - yb_m)^2 + lam ||D s||^2`` over the offset ``c``
-    and the slopes ``s >= min_slope``; the offset is eliminated (Schur complement of the
-    normal equations), the unconstrained solution is kept where it satisfies the bound,
-    the others are solved as an NNLS problem on the Cholesky factor.
-
-    Parameters
-    ----------
-    ya, yb, w : ndarray, shape (B, m)
-        Source and target heights of the pairs, and their weights.
-    lo, step : ndarray, shape (B,)
-        First knot and knot spacing.
-    k : int
-        Pieces.
-
-    Returns
-    -------
-    values : ndarray, shape (B, k + 1)
-    slopes : ndarray, shape (B, k)
-    """
-    B = ya.shape[0]
-    starts = lo[:, None] + step[:, None] * np.arange(k)[None, :]
-    Z = np.clip(ya[:, :, None] - starts[:, None, :], 0.0, step[:, None, None])
-    Z[:, :, 0] += np.minimum(ya - lo[:, None], 0.0)  # linear below the first knot
-    Z[:, :, -1] += np.maximum(ya - (lo + k * step)[:, None], 0.0)  # and above the last
-    Zw = Z * w[:, :, None]
-    sw = w.sum(axis=1)
-    zw = Zw.sum(axis=1)
-    G = np.matmul(Zw.transpose(0, 2, 1), Z)
-    hz = np.matmul(Zw.transpose(0, 2, 1), yb[:, :, None])[:, :, 0]
-    hy = np.einsum("bm,bm->b", w, yb)
-    # the smoothness weight of _fit_warp: (smoothness * sqrt(m) * spacing)^2 per row
-    D = np.eye(k - 1, k) - np.eye(k - 1, k, 1)
-    G = G + ((smoothness * step) ** 2 * sw)[:, None, None] * (D.T @ D)[None]
-    M = G - zw[:, :, None] * zw[:, None, :] / sw[:, None, None]
-    r = hz - zw * (hy / sw)[:, None]
-    M += 1e-12 * np.trace(M, axis1=1, axis2=2)[:, None, None] * np.eye(k)
-    s = np.linalg.solve(M, r[:, :, None])[:, :, 0]
-    for b in np.flatnonzero((s < min_slope).any(axis=1)):
-        # s = min_slope + u, u >= 0:  min 1/2 u'Mu - (r - M min_slope)'u  =  NNLS on L'
-        L = np.linalg.cholesky(M[b])
-        u, _ = nnls(L.T, np.linalg.solve(L, r[b] - M[b] @ np.full(k, min_slope)))
-        s[b] = min_slope + u
-    c = (hy - np.einsum("bq,bq->b", zw, s)) / sw
-    values = c[:, None] + np.concatenate(
-        [np.zeros((B, 1)), np.cumsum(s * step[:, None], axis=1)], axis=1)
-    return values, s
 
 
 def _fit_horizontal_batch(a, b, w):
@@ -535,7 +411,7 @@ def _icp_batch(st: _Stack, si, di, R, s, t, lo, step, values, *, up, n_points, i
                mode, trim, normal_weight, min_cos, min_slope, smoothness, rtol=1e-3):
     """Batched :func:`fit_upright` of B problems with the rigid matcher's look-ups.
 
-    Nearest points come from the voxel grids of :class:`fmapflow.maps.rigid._Stack`
+    Nearest points come from the voxel grids of :class:`fmapflow.maps.rigid_data._Stack`
     (``mode``: ``"grid"`` or ``"descent"``); the target points are pulled back through
     the inverse transform to find their nearest source points, whose distances are then
     measured forward in the target frame.
@@ -675,54 +551,75 @@ def align_upright_pairs(
                          "older fmapflow); recompute it with rigid_shape")
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     k = max(int(k), 1)
-    n_fine = max(k, 2)
     opts = dict(up=up, trim=trim, normal_weight=normal_weight, min_cos=min_cos,
                 min_slope=min_slope, smoothness=smoothness)
     out: list[list[UprightAlignment]] = []
-    for first in range(0, len(pairs), max(int(batch_size), 1)):
-        chunk = pairs[first : first + max(int(batch_size), 1)]
-        used, inv = np.unique(chunk, return_inverse=True)
-        inv = inv.reshape(-1, 2)
+    step = max(int(batch_size), 1)
+    for first in range(0, len(pairs), step):
+        used, inv = np.unique(pairs[first : first + step], return_inverse=True)
         st = _Stack([shapes[u] for u in used])
-        n = min(int(n_points), st.m)
-        rows, si, di, labels, par = [], [], [], [], []
-        for p, (a, b) in enumerate(inv):
-            for start in _pair_starts(st, int(a), int(b), n, up, int(n_knots),
-                                      int(n_support)):
-                rows.append(p)
-                si.append(a)
-                di.append(b)
-                labels.append(start[0])
-                par.append(start[1:])
-        rows, si, di = np.array(rows), np.array(si), np.array(di)
-        scale, shift, lo, step, values = (np.array(x, dtype=float) for x in zip(*par, strict=True))
-        R = np.broadcast_to(np.eye(2), (len(rows), 2, 2)).copy()
-        # coarse stage: every start
-        R, scale, shift, values, res = _icp_batch(
-            st, si, di, R, scale, shift, lo, step, values, n_points=coarse_points,
-            iterations=coarse_iterations, mode="grid", **opts)
+        out += _align_upright_batch(
+            st, inv.reshape(-1, 2), k=k, n_knots=int(n_knots), n_support=int(n_support),
+            n_points=min(int(n_points), st.m), iterations=iterations,
+            coarse_points=coarse_points, coarse_iterations=coarse_iterations, margin=margin,
+            mode=mode, opts=opts)
+    return out
 
-        def ranked(idx, r, pref):
-            # by residual; the preferred start first unless clearly beaten
-            order = sorted(idx, key=lambda q: r[q])
-            if pref in order and r[pref] <= (1.0 + margin) * r[order[0]]:
-                order = [pref] + [q for q in order if q != pref]
-            return order
 
-        first_of = {p: int(np.flatnonzero(rows == p)[0]) for p in range(len(chunk))}
-        orders = {p: ranked(list(np.flatnonzero(rows == p)), res, first_of[p])
-                  for p in range(len(chunk))}
-        fine = np.array([q for p in range(len(chunk)) for q in orders[p][:n_fine]])
-        # fine stage: the preferred and best coarse starts of every pair
-        Rf, sf, tf, vf, rf = _icp_batch(
-            st, si[fine], di[fine], R[fine], scale[fine], shift[fine], lo[fine], step[fine],
-            values[fine], n_points=n, iterations=iterations, mode=mode, **opts)
-        R[fine], scale[fine], shift[fine], values[fine], res[fine] = Rf, sf, tf, vf, rf
-        for p in range(len(chunk)):
-            top = ranked(orders[p][:n_fine], res, first_of[p]) + orders[p][n_fine:]
-            out.append([
-                UprightAlignment(up, R[q], float(scale[q]), shift[q],
-                                 HeightWarp(lo[q] + step[q] * np.arange(int(n_knots) + 1),
-                                            values[q]), float(res[q]), labels[q])
-                for q in top[:k]])
+def _batch_starts(st: _Stack, pairs: np.ndarray, n: int, up: int, n_knots: int,
+                  n_support: int):
+    """The starts of all pairs (stack indices) of a batch, pair after pair.
+
+    Returns
+    -------
+    rows, si, di : ndarray of int, shape (B,)
+        Pair, source and target of every start.
+    labels : list of str
+    scale, shift, lo, step, values : ndarray
+        Shapes (B,), (B, 2), (B,), (B,), (B, n_knots + 1): see :func:`_pair_starts`.
+    """
+    rows, si, di, labels, par = [], [], [], [], []
+    for p, (a, b) in enumerate(pairs):
+        for start in _pair_starts(st, int(a), int(b), n, up, n_knots, n_support):
+            rows.append(p)
+            si.append(a)
+            di.append(b)
+            labels.append(start[0])
+            par.append(start[1:])
+    rows, si, di = np.array(rows), np.array(si), np.array(di)
+    scale, shift, lo, step, values = (np.array(x, dtype=float) for x in zip(*par, strict=True))
+    return rows, si, di, labels, scale, shift, lo, step, values
+
+
+def _align_upright_batch(st: _Stack, pairs: np.ndarray, *, k: int, n_knots: int,
+                         n_support: int, n_points: int, iterations: int, coarse_points: int,
+                         coarse_iterations: int, margin: float, mode: str,
+                         opts: dict) -> list[list[UprightAlignment]]:
+    """:func:`align_upright_pairs` of one batch (stack indices), ``n_points <= st.m``."""
+    n_fine = max(k, 2)
+    up = opts["up"]
+    rows, si, di, labels, scale, shift, lo, step, values = _batch_starts(
+        st, pairs, n_points, up, n_knots, n_support)
+    R = np.broadcast_to(np.eye(2), (len(rows), 2, 2)).copy()
+    # coarse stage: every start
+    R, scale, shift, values, res = _icp_batch(
+        st, si, di, R, scale, shift, lo, step, values, n_points=coarse_points,
+        iterations=coarse_iterations, mode="grid", **opts)
+    first_of = {p: int(np.flatnonzero(rows == p)[0]) for p in range(len(pairs))}
+    orders = {p: _ranked(list(np.flatnonzero(rows == p)), res, first_of[p], margin)
+              for p in range(len(pairs))}
+    fine = np.array([q for p in range(len(pairs)) for q in orders[p][:n_fine]])
+    # fine stage: the preferred and best coarse starts of every pair
+    Rf, sf, tf, vf, rf = _icp_batch(
+        st, si[fine], di[fine], R[fine], scale[fine], shift[fine], lo[fine], step[fine],
+        values[fine], n_points=n_points, iterations=iterations, mode=mode, **opts)
+    R[fine], scale[fine], shift[fine], values[fine], res[fine] = Rf, sf, tf, vf, rf
+    out = []
+    for p in range(len(pairs)):
+        top = _ranked(orders[p][:n_fine], res, first_of[p], margin) + orders[p][n_fine:]
+        out.append([
+            UprightAlignment(up, R[q], float(scale[q]), shift[q],
+                             HeightWarp(lo[q] + step[q] * np.arange(n_knots + 1), values[q]),
+                             float(res[q]), labels[q])
+            for q in top[:k]])
     return out

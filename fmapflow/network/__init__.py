@@ -4,7 +4,13 @@ Pure numpy/scipy/cvxpy on arrays: no Dask, no files (except MapNetwork.save/load
 documented CORR.npz reader).
 """
 
-from .data import PairCorrespondences, default_lambda, lambda_zero, load_correspondences
+from .data import (
+    PairCorrespondences,
+    default_lambda,
+    lambda_zero,
+    load_correspondences,
+    stack_pair_correspondences,
+)
 from .grouping import (
     group_descriptors,
     group_size_bounds,
@@ -22,7 +28,7 @@ from .interlatent import (
 from .latent import LatentResult, extract_latent, latent_maps
 from .mapnet import MapNetwork
 from .recovery import TRACE_WEIGHT, RecoveryResult, objective, recover_maps
-from .solve import solve_network
+from .solve import SingleLevelResult, solve_network, solve_single_level
 
 __all__ = [
     "TRACE_WEIGHT",
@@ -31,6 +37,7 @@ __all__ = [
     "MapNetwork",
     "PairCorrespondences",
     "RecoveryResult",
+    "SingleLevelResult",
     "default_lambda",
     "extract_latent",
     "interlatent_map",
@@ -42,6 +49,8 @@ __all__ = [
     "objective",
     "recover_maps",
     "solve_network",
+    "solve_single_level",
+    "stack_pair_correspondences",
     "group_descriptors",
     "group_size_bounds",
     "knn_graph",

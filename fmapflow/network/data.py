@@ -9,6 +9,7 @@ at zero by the solvers.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,8 +17,10 @@ import numpy as np
 
 from ..errors import InputError
 from ..io import read_npz, require_keys
+from ..maps.correspondence import normalize_correspondences
 
-__all__ = ["PairCorrespondences", "load_correspondences", "default_lambda", "lambda_zero"]
+__all__ = ["PairCorrespondences", "default_lambda", "lambda_zero", "load_correspondences",
+           "stack_pair_correspondences"]
 
 
 @dataclass(frozen=True)
@@ -271,3 +274,57 @@ def _unpad(a, k, name, fail):
     if np.any(a[k:] != 0):
         fail(f"'{name}' has nonzero rows beyond its shape's basis size {k}")
     return a[:k]
+
+
+def stack_pair_correspondences(
+    pairs,
+    C_list: Sequence[np.ndarray],
+    D_list: Sequence[np.ndarray],
+    *,
+    basis_sizes=None,
+    normalize: bool = True,
+    source: str = "<pairs>",
+) -> PairCorrespondences:
+    """Assemble per-pair correspondences into the network solvers' input container.
+
+    Parameters
+    ----------
+    pairs : array_like of int, shape (P, 2)
+        Row ``(i, j)``: the correspondences of entry p go from shape i to shape j.
+    C_list : sequence of P arrays, shape (K_i, m_p)
+    D_list : sequence of P arrays, shape (K_j, m_p)
+        Per-pair functional correspondences; m_p may differ between pairs (the container
+        zero-pads, and zero columns are no-ops in (7)).
+    basis_sizes : array_like of int, shape (N,), optional
+        K_i per shape (required when shapes have different basis sizes).
+    normalize : bool
+        Normalize each pair with :func:`normalize_correspondences` first (section 2.1).
+    source : str
+        Name used in error messages.
+
+    Returns
+    -------
+    PairCorrespondences
+        See :meth:`fmapflow.network.data.PairCorrespondences.from_arrays`.
+
+    Raises
+    ------
+    InputError
+        On inconsistent input, naming ``source`` and the entry.
+    """
+    C_list, D_list = list(C_list), list(D_list)
+    if len(C_list) != len(D_list):
+        raise InputError(f"{source}: {len(C_list)} C arrays but {len(D_list)} D arrays")
+    if normalize:
+        Cn, Dn = [], []
+        for p, (c, d) in enumerate(zip(C_list, D_list, strict=True)):
+            try:
+                c, d = normalize_correspondences(c, d)
+            except ValueError as exc:
+                raise InputError(f"{source}: pair {p}: {exc}") from None
+            Cn.append(c)
+            Dn.append(d)
+        C_list, D_list = Cn, Dn
+    return PairCorrespondences.from_arrays(
+        pairs, C_list, D_list, basis_sizes=basis_sizes, source=source
+    )

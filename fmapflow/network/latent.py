@@ -17,11 +17,12 @@ over all i, j including i = j.  Pipeline of :func:`extract_latent`:
    whitened blocks ``V_i = Sigma^(-1/2) Y_i`` (``sum_i V_i V_i^T = I``) have Gram matrices
    ``V_i V_i^T = O Lambda_i O^T`` with one orthogonal O and diagonal Lambda_i (the rows of the
    true Y_i are orthogonal, zero rows included), so orthogonal joint approximate
-   diagonalization by Jacobi rotations (Cardoso & Souloumiac 1996, :func:`joint_diagonalize`)
-   recovers the canonical latent basis up to permutation and a per-function scale.  Plain
-   GN from (9) has to find that rotation through the penalty alone, shape by shape: on
-   partial networks with tied singular values it stalls in wrong local minima or needs
-   hundreds of iterations (``tests/test_latent.py::test_joint_diagonalization_is_needed``).
+   diagonalization by Jacobi rotations (Cardoso & Souloumiac 1996,
+   :mod:`~fmapflow.network.jointdiag`) recovers the canonical latent basis up to
+   permutation and a per-function scale.  Plain GN from (9) has to find that rotation
+   through the penalty alone, shape by shape: on partial networks with tied singular values
+   it stalls in wrong local minima or needs hundreds of iterations
+   (``tests/test_latent.py::test_joint_diagonalization_is_needed``).
 3. **Gauss-Newton** (supplemental section 2).  Each ``Y_i`` is linearized in its own SVD
    frame with the pseudo-inverse differential of Proposition 1 (``dY_i = U D V^T`` with
    ``D22 = 0``: the rank is kept to first order).  Block-Jacobi: only the block diagonal of
@@ -65,6 +66,9 @@ from functools import partial
 import numpy as np
 
 from ..errors import InputError
+from .jointdiag import joint_diagonalize
+from .linalg import pcg
+from .pinv import _frames, pinv_differential
 
 __all__ = [
     "LatentResult",
@@ -123,88 +127,8 @@ class LatentResult:
 
 
 # --------------------------------------------------------------------------------------------
-# Per-shape SVD frames and the pseudo-inverse differential (supplemental Proposition 1)
+# Latent maps
 # --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _Frames:
-    """Batched compact SVD data of a stack of matrices ``A`` (N, L, K) cut to their ranks."""
-
-    pinv: np.ndarray  # (N, K, L)   A^+
-    Pu: np.ndarray  # (N, L, L)     A A^+   (projector on the column space)
-    Pv: np.ndarray  # (N, K, K)     A^+ A   (projector on the row space)
-    ranks: np.ndarray  # (N,)
-    trunc: np.ndarray  # (N, L, K)  A cut to its numerical rank
-
-
-def _frames(A: np.ndarray, rank_tol: float) -> _Frames:
-    U, s, Vt = np.linalg.svd(A, full_matrices=False)
-    keep = s > rank_tol * s[:, :1]
-    inv_s = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
-    U1 = U * keep[:, None, :]
-    V1 = np.swapaxes(Vt, 1, 2) * keep[:, None, :]
-    pinv = (V1 * inv_s[:, None, :]) @ np.swapaxes(U, 1, 2)
-    trunc = (U1 * s[:, None, :]) @ Vt
-    return _Frames(
-        pinv=pinv,
-        Pu=U1 @ np.swapaxes(U1, 1, 2),
-        Pv=V1 @ np.swapaxes(V1, 1, 2),
-        ranks=keep.sum(1),
-        trunc=trunc,
-    )
-
-
-def _dpinv(fr: _Frames, dA: np.ndarray) -> np.ndarray:
-    """First-order change of ``A^+`` for a rank-preserving ``dA`` (D22 = 0), batched.
-
-    Proposition 1 in the SVD frame is, written back in the original coordinates,
-    ``dA^+ = -A^+ dA A^+ + A^+ A^+T dA^T (I - A A^+) + (I - A^+ A) dA^T A^+T A^+``
-    (the three terms are the D11, D21 and D12 blocks of the proposition).
-    """
-    Ap = fr.pinv
-    ApT = np.swapaxes(Ap, 1, 2)
-    dAT = np.swapaxes(dA, 1, 2)
-    t1 = -Ap @ dA @ Ap
-    t2 = (Ap @ ApT) @ (dAT - dAT @ fr.Pu)
-    t3 = (dAT - fr.Pv @ dAT) @ (ApT @ Ap)
-    return t1 + t2 + t3
-
-
-def _project_tangent(fr: _Frames, d: np.ndarray, colmask: np.ndarray) -> np.ndarray:
-    """Remove the D22 block (``(I - A A^+) d (I - A^+ A)``) and the padded columns."""
-    d = d * colmask
-    return d - (d - fr.Pu @ d) + (d - fr.Pu @ d) @ fr.Pv
-
-
-def pinv_differential(A: np.ndarray, dA: np.ndarray, *, rank_tol: float = 1e-2) -> np.ndarray:
-    """First-order change of the pseudo-inverse (supplemental Proposition 1).
-
-    Parameters
-    ----------
-    A : ndarray, shape (n, m) or (N, n, m)
-        Matrix (or stack); its numerical rank r counts singular values
-        ``> rank_tol * sigma_max``.
-    dA : ndarray, same shape as A
-        Perturbation.  Its ``D22`` block ``(I - A A^+) dA (I - A^+ A)`` is discarded: the
-        differential is only defined for rank-preserving perturbations.
-    rank_tol : float
-        Relative rank threshold.
-
-    Returns
-    -------
-    ndarray, shape (m, n) or (N, m, n)
-        ``d(A^+)`` with ``(A + t dA)^+ = A^+ + t d(A^+) + O(t^2)`` when ``D22 = 0``.
-    """
-    A = np.asarray(A, dtype=float)
-    dA = np.asarray(dA, dtype=float)
-    single = A.ndim == 2
-    if single:
-        A, dA = A[None], dA[None]
-    fr = _frames(A, rank_tol)
-    ones = np.ones((1, 1, A.shape[2]))
-    out = _dpinv(fr, _project_tangent(fr, dA, ones))
-    return out[0] if single else out
 
 
 def latent_maps(
@@ -370,88 +294,6 @@ def initial_latent(
     return Y * _colmask(ks, Y.shape[2]), s
 
 
-def _round_robin(L: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Rounds of disjoint index pairs covering every pair once (circle method)."""
-    n = L + (L % 2)
-    idx = list(range(n))
-    rounds = []
-    for _ in range(n - 1):
-        p = np.array(idx[: n // 2])
-        q = np.array(idx[n // 2 :][::-1])
-        ok = (p < L) & (q < L)
-        rounds.append((p[ok], q[ok]))
-        idx = [idx[0], idx[-1], *idx[1:-1]]
-    return rounds
-
-
-def joint_diagonalize(
-    A: np.ndarray, *, tol: float = 1e-6, max_sweeps: int = 100, warm_start: bool = True
-) -> tuple[np.ndarray, int]:
-    """Orthogonal joint approximate diagonalization of symmetric matrices (Jacobi rotations).
-
-    Minimizes ``sum_i ||off(O^T A_i O)||_F^2`` over orthogonal O by sweeps of Givens
-    rotations (Cardoso & Souloumiac 1996): for a pair (p, q) the rotation angle ``theta``
-    with ``(cos 2theta, sin 2theta)`` the principal eigenvector of ``sum_i h_i h_i^T``,
-    ``h_i = (A_i[p,p] - A_i[q,q], 2 A_i[p,q])``, is the exact minimizer over that plane.
-    Disjoint pairs are rotated together (round-robin ordering), one batched product each.
-
-    Parameters
-    ----------
-    A : ndarray, shape (N, L, L)
-        Symmetric matrices.
-    tol : float
-        A sweep whose rotations all have ``|sin theta| < tol`` ends the iteration.  On a
-        30-chair group's X* (L = 34) the off-diagonal objective at 1e-6 (30 sweeps) equals
-        that at 1e-12 (62 sweeps) to 1e-14 relative: the Gauss-Newton steps that follow
-        need no tighter start.
-    max_sweeps : int
-    warm_start : bool
-        Start from the eigenvectors of a fixed random combination ``sum_i w_i A_i``, which
-        are already the answer for exactly jointly diagonalizable input with distinct
-        eigenvalue profiles; the sweeps then only polish.
-
-    Returns
-    -------
-    O : ndarray, shape (L, L)
-        Orthogonal; ``O^T A_i O`` is approximately diagonal.
-    sweeps : int
-    """
-    A = np.array(A, dtype=float)
-    N, L, _ = A.shape
-    O = np.eye(L)
-    if warm_start and L > 1:
-        w = np.random.default_rng(12345).standard_normal(N)
-        _, O = np.linalg.eigh(np.tensordot(w, A, axes=1))
-        A = np.swapaxes(O, 0, 1)[None] @ A @ O[None]
-    rounds = _round_robin(L)
-    sweeps = 0
-    for sweeps in range(1, max_sweeps + 1):  # noqa: B007 - returned
-        biggest = 0.0
-        for p, q in rounds:
-            if p.size == 0:
-                continue
-            h1 = A[:, p, p] - A[:, q, q]  # (N, npairs)
-            h2 = 2.0 * A[:, p, q]
-            g11 = np.sum(h1 * h1, 0)
-            g22 = np.sum(h2 * h2, 0)
-            g12 = np.sum(h1 * h2, 0)
-            theta = 0.25 * np.arctan2(2.0 * g12, g11 - g22)
-            c, s = np.cos(theta), np.sin(theta)
-            biggest = max(biggest, float(np.abs(s).max()))
-            # one dense product per round: at L ~ 30 BLAS beats updating only the touched
-            # rows and columns by fancy indexing (measured 2x)
-            Rm = np.eye(L)
-            Rm[p, p] = c
-            Rm[q, q] = c
-            Rm[p, q] = -s
-            Rm[q, p] = s
-            A = Rm.T[None] @ A @ Rm[None]
-            O = O @ Rm
-        if biggest < tol:
-            break
-    return O, sweeps
-
-
 def _balance(Y: np.ndarray, rank_tol: float) -> np.ndarray:
     """Scale each latent function so that ``sum_i ||Y_i^+ e_l||^2 = sum_i ||e_l^T Y_i||^2``.
 
@@ -480,11 +322,6 @@ def _unmix(Y0: np.ndarray, sigma: np.ndarray, rank_tol: float) -> tuple[np.ndarr
 # --------------------------------------------------------------------------------------------
 # Gauss-Newton with block-Jacobi normal equations (supplemental section 2)
 # --------------------------------------------------------------------------------------------
-
-
-def _bdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Per-shape Frobenius inner products of two (N, ., .) stacks."""
-    return np.einsum("nij,nij->n", a, b)
 
 
 def _corner(A: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -644,34 +481,6 @@ class _Linearization:
         return num / den if den > 0 else 1.0, dY
 
 
-def _pcg(H, b, Minv, max_iter: int, rtol: float) -> tuple[np.ndarray, int]:
-    """Batched preconditioned conjugate gradients, one independent system per shape."""
-    x = np.zeros_like(b)
-    r = b.copy()
-    z = Minv * r
-    p = z.copy()
-    rz = _bdot(r, z)
-    target = rtol**2 * _bdot(r, r)
-    k = 0
-    for k in range(1, max_iter + 1):  # noqa: B007 - returned
-        active = _bdot(r, r) > target
-        if not active.any():
-            k -= 1
-            break
-        Hp = H(p)
-        pHp = _bdot(p, Hp)
-        ok = active & (pHp > 0)
-        a = np.where(ok, rz / np.where(ok, pHp, 1.0), 0.0)[:, None, None]
-        x += a * p
-        r -= a * Hp
-        z = Minv * r
-        rz_new = _bdot(r, z)
-        beta = np.where(ok, rz_new / np.where(rz > 0, rz, 1.0), 0.0)[:, None, None]
-        p = z + beta * p
-        rz = rz_new
-    return x, k
-
-
 def extract_latent(
     X: np.ndarray,
     basis_sizes,
@@ -729,18 +538,7 @@ def extract_latent(
     LatentResult
     """
     t0 = time.perf_counter()
-    if init not in ("jd", "svd"):
-        raise InputError(f"init must be 'jd' or 'svd', got {init!r}")
-    for name, value, ok in (
-        ("mu", mu, mu >= 0),
-        ("gamma", gamma, gamma > 0),
-        ("rank_tol", rank_tol, 0 < rank_tol < 1),
-        ("support_tol", support_tol, 0 <= support_tol < 1),
-        ("max_iter", max_iter, max_iter >= 0),
-        ("cg_iter", cg_iter, cg_iter >= 1),
-    ):
-        if not ok:
-            raise InputError(f"{name}={value!r} is out of range")
+    _check_options(init, mu, gamma, rank_tol, support_tol, max_iter, cg_iter)
     X, ks = _check_X(X, basis_sizes)
     N, K = ks.size, int(ks.max())
     say = log.info if verbose else log.debug
@@ -752,47 +550,16 @@ def extract_latent(
     if init == "jd":
         Y, sweeps = _unmix(Y, sigma, rank_tol)
         say("joint diagonalization: %d sweeps", sweeps)
-    floor = 1e-24 * float(np.vdot(X, X))
 
     def linearize(Y):
         # Retraction: cut to the numerical rank (inside _Linearization), and fix the scale
         # gauge (see _balance), which (8)'s data term does not see.
         return _Linearization(_balance(Y, rank_tol), X, colmask, mu, rank_tol)
 
-    lin = linearize(Y)
-    history = [lin.f]
-    lam = gamma
-    converged = lin.f <= floor
-    it = 0
-    while not converged and it < max_iter:
-        it += 1
-        lin.prepare()
-        accepted = False
-        while lam <= 1e6:
-            damp = lam * lin.scale
-            Minv = lin.free / (lin.diag + damp)
-            D, n_cg = _pcg(partial(lin.hess, damp=damp), lin.b, Minv, cg_iter, cg_tol)
-            alpha, dY = lin.model_step(D)
-            alpha = min(alpha, 1.0) if alpha > 0 else 1.0
-            trial = linearize(lin.Y + alpha * dY)
-            if trial.f < lin.f:
-                accepted = True
-                break
-            lam *= 10.0
-        if not accepted:
-            say("GN: no decrease found (damping %.1e): stop", lam)
-            converged = True
-            break
-        rel = (lin.f - trial.f) / lin.f
-        say(
-            "GN %3d: f=%.6e  rel.dec=%.2e  alpha=%.3f  damp=%.1e  cg=%d",
-            it, trial.f, rel, alpha, lam, n_cg,
-        )
-        lin = trial
-        history.append(lin.f)
-        lam = max(lam / 3.0, 1e-12)
-        converged = rel < tol or lin.f <= floor
-
+    lin, history, converged = _gauss_newton(
+        linearize(Y), linearize, floor=1e-24 * float(np.vdot(X, X)), gamma=gamma,
+        max_iter=max_iter, tol=tol, cg_iter=cg_iter, cg_tol=cg_tol, say=say,
+    )
     Yt = lin.Y
     norms = np.linalg.norm(Yt, axis=2)
     support = norms > support_tol * norms.max(axis=1, keepdims=True)
@@ -810,3 +577,77 @@ def extract_latent(
         singular_values=sigma,
         time=elapsed,
     )
+
+
+def _check_options(init, mu, gamma, rank_tol, support_tol, max_iter, cg_iter) -> None:
+    """Range checks of the options of :func:`extract_latent`."""
+    if init not in ("jd", "svd"):
+        raise InputError(f"init must be 'jd' or 'svd', got {init!r}")
+    for name, value, ok in (
+        ("mu", mu, mu >= 0),
+        ("gamma", gamma, gamma > 0),
+        ("rank_tol", rank_tol, 0 < rank_tol < 1),
+        ("support_tol", support_tol, 0 <= support_tol < 1),
+        ("max_iter", max_iter, max_iter >= 0),
+        ("cg_iter", cg_iter, cg_iter >= 1),
+    ):
+        if not ok:
+            raise InputError(f"{name}={value!r} is out of range")
+
+
+def _gauss_newton(
+    lin: _Linearization, linearize, *, floor: float, gamma: float, max_iter: int,
+    tol: float, cg_iter: int, cg_tol: float, say,
+) -> tuple[_Linearization, list[float], bool]:
+    """Damped Gauss-Newton on (8) from ``lin``; ``linearize(Y)`` retracts and linearizes.
+
+    Stops when an accepted step decreases (8) by less than ``tol`` relative, when (8) is
+    below ``floor``, when no damping up to 1e6 gives a decrease, or after ``max_iter``
+    steps.  Returns the last linearization, the objective history and ``converged``.
+    """
+    history = [lin.f]
+    lam = gamma
+    converged = lin.f <= floor
+    it = 0
+    while not converged and it < max_iter:
+        it += 1
+        trial, lam, alpha, n_cg = _damped_step(lin, linearize, lam, cg_iter, cg_tol)
+        if trial is None:
+            say("GN: no decrease found (damping %.1e): stop", lam)
+            converged = True
+            break
+        rel = (lin.f - trial.f) / lin.f
+        say(
+            "GN %3d: f=%.6e  rel.dec=%.2e  alpha=%.3f  damp=%.1e  cg=%d",
+            it, trial.f, rel, alpha, lam, n_cg,
+        )
+        lin = trial
+        history.append(lin.f)
+        lam = max(lam / 3.0, 1e-12)
+        converged = rel < tol or lin.f <= floor
+    return lin, history, converged
+
+
+def _damped_step(
+    lin: _Linearization, linearize, lam: float, cg_iter: int, cg_tol: float
+) -> tuple[_Linearization | None, float, float, int]:
+    """One accepted Levenberg-Marquardt step: raise the damping by 10 until (8) decreases.
+
+    Returns the linearization at the new point (None if the damping passed 1e6 without a
+    decrease), the damping used, the step length and the CG iterations of the last try.
+    """
+    lin.prepare()
+    while lam <= 1e6:
+        damp = lam * lin.scale
+        Minv = lin.free / (lin.diag + damp)
+        D, n_cg = pcg(
+            partial(lin.hess, damp=damp), lin.b, prec=Minv, rtol=cg_tol, max_iter=cg_iter,
+            batched=True,
+        )
+        alpha, dY = lin.model_step(D)
+        alpha = min(alpha, 1.0) if alpha > 0 else 1.0
+        trial = linearize(lin.Y + alpha * dY)
+        if trial.f < lin.f:
+            return trial, lam, alpha, n_cg
+        lam *= 10.0
+    return None, lam, 0.0, 0

@@ -1,0 +1,94 @@
+"""Orthogonal joint approximate diagonalization by Jacobi rotations.
+
+Used by the latent extraction (:mod:`fmapflow.network.latent`) to find the common rotation
+of the latent space that makes every shape's latent block row-orthogonal (Cardoso &
+Souloumiac 1996).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["joint_diagonalize"]
+
+
+def joint_diagonalize(
+    A: np.ndarray, *, tol: float = 1e-6, max_sweeps: int = 100, warm_start: bool = True
+) -> tuple[np.ndarray, int]:
+    """Orthogonal joint approximate diagonalization of symmetric matrices (Jacobi rotations).
+
+    Minimizes ``sum_i ||off(O^T A_i O)||_F^2`` over orthogonal O by sweeps of Givens
+    rotations (Cardoso & Souloumiac 1996): for a pair (p, q) the rotation angle ``theta``
+    with ``(cos 2theta, sin 2theta)`` the principal eigenvector of ``sum_i h_i h_i^T``,
+    ``h_i = (A_i[p,p] - A_i[q,q], 2 A_i[p,q])``, is the exact minimizer over that plane.
+    Disjoint pairs are rotated together (round-robin ordering), one batched product each.
+
+    Parameters
+    ----------
+    A : ndarray, shape (N, L, L)
+        Symmetric matrices.
+    tol : float
+        A sweep whose rotations all have ``|sin theta| < tol`` ends the iteration.  On a
+        30-chair group's X* (L = 34) the off-diagonal objective at 1e-6 (30 sweeps) equals
+        that at 1e-12 (62 sweeps) to 1e-14 relative: the Gauss-Newton steps that follow
+        need no tighter start.
+    max_sweeps : int
+    warm_start : bool
+        Start from the eigenvectors of a fixed random combination ``sum_i w_i A_i``, which
+        are already the answer for exactly jointly diagonalizable input with distinct
+        eigenvalue profiles; the sweeps then only polish.
+
+    Returns
+    -------
+    O : ndarray, shape (L, L)
+        Orthogonal; ``O^T A_i O`` is approximately diagonal.
+    sweeps : int
+    """
+    A = np.array(A, dtype=float)
+    N, L, _ = A.shape
+    O = np.eye(L)
+    if warm_start and L > 1:
+        w = np.random.default_rng(12345).standard_normal(N)
+        _, O = np.linalg.eigh(np.tensordot(w, A, axes=1))
+        A = np.swapaxes(O, 0, 1)[None] @ A @ O[None]
+    rounds = _round_robin(L)
+    sweeps = 0
+    for sweeps in range(1, max_sweeps + 1):  # noqa: B007 - returned
+        biggest = 0.0
+        for p, q in rounds:
+            if p.size == 0:
+                continue
+            h1 = A[:, p, p] - A[:, q, q]  # (N, npairs)
+            h2 = 2.0 * A[:, p, q]
+            g11 = np.sum(h1 * h1, 0)
+            g22 = np.sum(h2 * h2, 0)
+            g12 = np.sum(h1 * h2, 0)
+            theta = 0.25 * np.arctan2(2.0 * g12, g11 - g22)
+            c, s = np.cos(theta), np.sin(theta)
+            biggest = max(biggest, float(np.abs(s).max()))
+            # one dense product per round: at L ~ 30 BLAS beats updating only the touched
+            # rows and columns by fancy indexing (measured 2x)
+            Rm = np.eye(L)
+            Rm[p, p] = c
+            Rm[q, q] = c
+            Rm[p, q] = -s
+            Rm[q, p] = s
+            A = Rm.T[None] @ A @ Rm[None]
+            O = O @ Rm
+        if biggest < tol:
+            break
+    return O, sweeps
+
+
+def _round_robin(L: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Rounds of disjoint index pairs covering every pair once (circle method)."""
+    n = L + (L % 2)
+    idx = list(range(n))
+    rounds = []
+    for _ in range(n - 1):
+        p = np.array(idx[: n // 2])
+        q = np.array(idx[n // 2 :][::-1])
+        ok = (p < L) & (q < L)
+        rounds.append((p[ok], q[ok]))
+        idx = [idx[0], idx[-1], *idx[1:-1]]
+    return rounds
