@@ -271,6 +271,19 @@ def _representative_arrays(m: _Members, reps: list[int], match_data, cfg: Config
     }
 
 
+def vertex_mass(shape, basis) -> np.ndarray:
+    """Lumped mass of every vertex, summing to 1: the basis's own mass when its points are
+    the mesh vertices (cotangent bases, kNN bases on the vertices), else the lumped vertex
+    areas (a kNN basis on surface samples, extended to the vertices: orthonormal in this
+    mass up to the extension's error)."""
+    if basis.mass.shape[0] == basis.n_vertices:
+        return np.asarray(basis.mass, dtype=np.float64)
+    F = np.asarray(shape.faces)
+    a = np.bincount(F.ravel(), weights=np.repeat(np.asarray(shape.face_areas) / 3.0, 3),
+                    minlength=shape.n_vertices)
+    return a / a.sum()
+
+
 def _basis_arrays(m: _Members) -> dict[str, np.ndarray]:
     bases = m.bases
     offsets = np.concatenate([[0], np.cumsum([b.n_vertices for b in bases])]).astype(np.int64)
@@ -285,8 +298,8 @@ def _basis_arrays(m: _Members) -> dict[str, np.ndarray]:
         "evals": np.stack([np.asarray(b.evals) for b in bases]),
         "evecs": np.concatenate([np.asarray(b.evecs[: b.n_vertices]) for b in bases]
                                 ).astype(np.float32),
-        "mass": np.concatenate([np.asarray(b.mass[: b.n_vertices], dtype=np.float64)
-                                for b in bases]),
+        "mass": np.concatenate([vertex_mass(s, b) for s, b in zip(m.shapes, bases,
+                                                                    strict=True)]),
         "offsets": offsets,
         "vertex_ids": vids,
     }

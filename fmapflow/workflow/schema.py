@@ -112,7 +112,8 @@ LEVEL1 = NodeSpec("level-1 group", (
     ArraySpec("evecs", ("vertex", "eigen"), "float32",
               "basis at the vertices of every member, stacked (rows: offsets)"),
     ArraySpec("mass", ("vertex",), "float64",
-              "lumped mass of every stored vertex (the basis is mass-orthonormal)"),
+              "lumped vertex mass, summing to 1 per member (the basis's own, or the "
+              "lumped vertex areas for a kNN basis on surface samples)"),
     ArraySpec("offsets", ("member_bound",), "int64", "row offsets of each member in evecs"),
     ArraySpec("vertex_ids", ("vertex",), "int64", "file vertex id of every evecs row"),
     ArraySpec("Y", ("member", "latent", "eigen"), "float64", "latent maps Y_{i,g} (8)"),

@@ -47,7 +47,10 @@ class StoredBasis:
     evals : ndarray, shape (K,)
         Eigenvalues (unit area).
     mass : ndarray, shape (n_vertices,) or None
-        Lumped vertex masses of the basis (None in stores of format version 1).
+        Lumped vertex masses summing to 1: the basis's own where its points are the
+        vertices (then ``evecs.T @ diag(mass) @ evecs = I``), else the lumped vertex areas
+        (kNN bases on surface samples, orthonormal up to their extension's error).  None
+        in stores of format version 1.
     """
 
     evecs: np.ndarray

@@ -1,0 +1,194 @@
+"""The store's schema and its public read API (fmapflow.open_store -> StoredNetwork).
+
+* every array of a finished two-level run carries the dimension names of the schema and
+  every node opens as an ``xarray`` Dataset;
+* the API's maps are the network's: ``functional_map = Y_t^+ Y_s``, ``transfer`` is the
+  nearest neighbour of the mapped spectral coordinates, ``pointwise_map`` agrees with it,
+  the CLI prints the same ids;
+* the stored basis is mass-orthonormal where the basis lives on the vertices only;
+* stores of format version 1 (no mass, no dimension names) still read;
+* the writers refuse arrays the schema does not know, or of the wrong dtype.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import zarr
+
+import fmapflow
+from fmapflow.config import Config
+from fmapflow.errors import InputError
+from fmapflow.synth.collection import write_collection
+from fmapflow.workflow import schema
+from fmapflow.workflow.run import connect, run_collection
+from fmapflow.workflow.store import RunStore
+
+xr = pytest.importorskip("xarray")
+
+K = 12
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("store_api")
+    write_collection(root / "coll", family="chairs", count=8, seed=3)
+    store = root / "run.zarr"
+    with connect(workers=1, dashboard=None) as client:
+        summary = run_collection(
+            root / "coll" / "shapes", store, client=client,
+            config=Config(levels=2, group_size=4, basis_size=K, samples=30,
+                          interlatent_pairs=9))
+    assert summary["finished"] and summary["levels"] == 2
+    return store
+
+
+def _arrays(group, path=""):
+    for name, arr in group.arrays():
+        yield f"{path}{name}", arr
+    for name, sub in group.groups():
+        yield from _arrays(sub, f"{path}{name}/")
+
+
+def _spec_of(path: str):
+    parts = path.split("/")
+    if parts[0] == "shapes":
+        return schema.SHAPES
+    if parts[0] == "network":
+        return schema.NETWORK
+    if "init" in parts:
+        return schema.INIT
+    return schema.LEVEL1 if parts[1] == "1" else schema.UPPER
+
+
+def test_every_array_has_the_schema_dimension_names(run):
+    root = zarr.open_group(str(run), mode="r")
+    seen = 0
+    for path, arr in _arrays(root):
+        node, name = path.rsplit("/", 1)
+        spec = _spec_of(node).spec(name)
+        dims = tuple(arr.metadata.dimension_names or ())
+        assert len(dims) == arr.ndim, path
+        if spec is not None:
+            assert dims == spec.dims, path
+            assert spec.dtype == "numeric" or arr.dtype == np.dtype(spec.dtype), path
+        seen += 1
+    assert seen > 40
+    assert root.attrs["fmapflow"]["format_version"] == schema.FORMAT_VERSION
+
+
+@pytest.mark.parametrize("group", ["shapes", "levels/1/0", "levels/2/0", "levels/2/0/init/0",
+                                   "network/0"])
+def test_every_node_opens_as_an_xarray_dataset(run, group):
+    ds = xr.open_zarr(run, group=group, consolidated=False)
+    assert len(ds.data_vars) >= 2
+    if group == "levels/1/0":
+        n = ds.sizes["member"]
+        assert ds["Y"].dims == ("member", "latent", "eigen")
+        assert ds["evecs"].dims == ("vertex", "eigen") and ds.sizes["eigen"] == K
+        assert ds.sizes["member_bound"] == n + 1
+        assert ds["mass"].dims == ("vertex",)
+
+
+def test_functional_map_and_transfer_are_the_networks(run):
+    st = fmapflow.open_store(run)
+    a = st.ids[0]
+    b = next(s for s in st.ids if st.group_of(s) != st.group_of(a))
+    net = st.network
+    ia, ib = net.index(a), net.index(b)
+    X = st.functional_map(a, b)
+    np.testing.assert_allclose(X, net.Y_pinv[ib] @ net.Y[ia], atol=1e-12)
+    np.testing.assert_allclose(st.latent(a), net.Y[ia][:, :K])
+    ba, bb = st.basis(a), st.basis(b)
+    vids_a, vids_b = st.vertex_ids(a), st.vertex_ids(b)
+    verts = vids_a[:: max(1, len(vids_a) // 50)]
+    got = st.transfer(a, b, verts)
+    # by hand: nearest target row to X applied to the source rows' spectral coordinates
+    rows = np.searchsorted(vids_a, verts)
+    mapped = ba.evecs[rows] @ X.T
+    d = ((mapped[:, None, :] - bb.evecs[None]) ** 2).sum(-1)
+    np.testing.assert_array_equal(got, vids_b[np.argmin(d, axis=1)])
+    dense = st.pointwise_map(a, b)
+    np.testing.assert_array_equal(dense[verts], got)
+    assert (dense[vids_a] >= 0).all()
+
+
+def test_the_cli_prints_the_api_ids(run, capsys):
+    from fmapflow.cli import main
+
+    st = fmapflow.open_store(run)
+    a, b = st.ids[1], st.ids[2]
+    assert main(["transfer", "--store", str(run), "--source", a, "--target", b,
+                 "--vertices", "0,5,7"]) == 0
+    printed = [int(x) for x in capsys.readouterr().out.split()]
+    assert printed == st.transfer(a, b, [0, 5, 7]).tolist()
+
+
+def test_stored_basis_is_nearly_mass_orthonormal(run):
+    # generated chairs get kNN bases on surface samples, extended to the vertices: in the
+    # lumped vertex areas the Gram matrix is the identity up to the extension's error
+    st = fmapflow.open_store(run)
+    for sid in st.ids:
+        b = st.basis(sid)
+        assert b.mass is not None and b.mass.shape == (b.n_vertices,)
+        assert (b.mass >= 0).all() and abs(b.mass.sum() - 1.0) < 1e-9
+        assert b.evals.shape == (K,)
+        G = b.evecs.T @ (b.mass[:, None] * b.evecs)
+        assert np.abs(G - np.eye(K)).max() < 0.1, sid  # measured 0.02-0.06
+
+
+def test_vertex_mass_is_the_cotangent_basis_own():
+    import trimesh
+
+    from fmapflow.geometry import compute_basis
+    from fmapflow.workflow.level1 import vertex_mass
+
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    b = compute_basis(mesh, k=8, method="cotan")
+    m = vertex_mass(None, b)
+    np.testing.assert_allclose(b.evecs.T @ (m[:, None] * b.evecs), np.eye(8), atol=1e-10)
+
+
+def test_format_1_stores_still_read(run, tmp_path):
+    old = tmp_path / "old.zarr"
+    shutil.copytree(run, old)
+    for mass in old.glob("levels/1/*/mass"):
+        shutil.rmtree(mass)
+    meta = json.loads((old / "zarr.json").read_text())
+    meta["attributes"]["fmapflow"]["format_version"] = 1
+    (old / "zarr.json").write_text(json.dumps(meta))
+    new, st = fmapflow.open_store(run), fmapflow.open_store(old)
+    a, b = st.ids[0], st.ids[3]
+    assert st.basis(a).mass is None
+    np.testing.assert_array_equal(st.transfer(a, b, [0, 1, 2]), new.transfer(a, b, [0, 1, 2]))
+    meta["attributes"]["fmapflow"]["format_version"] = 99
+    (old / "zarr.json").write_text(json.dumps(meta))
+    with pytest.raises(InputError, match="format version 99"):
+        fmapflow.open_store(old)
+
+
+def test_unknown_shapes_and_vertices_are_named(run):
+    st = fmapflow.open_store(run)
+    with pytest.raises(InputError, match="no shape 'nope'"):
+        st.basis("nope")
+    with pytest.raises(InputError, match="out of range"):
+        st.transfer(st.ids[0], st.ids[1], [10**9])
+
+
+def test_writers_refuse_what_the_schema_does_not_know(run, tmp_path):
+    copy = tmp_path / "w.zarr"
+    shutil.copytree(run, copy)
+    st = RunStore(copy, mode="r+")
+    good = {"members": np.arange(2), "Y": np.zeros((2, 3, 4)), "Y_pinv": np.zeros((2, 4, 3))}
+    st.write_node("network/9", schema.NETWORK, good, {})
+    assert st.finished("network/9") is not None
+    with pytest.raises(ValueError, match="no array 'extra'"):
+        st.write_node("network/9", schema.NETWORK, {**good, "extra": np.zeros(2)}, {})
+    with pytest.raises(ValueError, match="dtype float32"):
+        st.write_node("network/9", schema.NETWORK,
+                      {**good, "Y": np.zeros((2, 3, 4), np.float32)}, {})
+    with pytest.raises(ValueError, match="missing arrays"):
+        st.write_node("network/9", schema.NETWORK, {"members": np.arange(2)}, {})
