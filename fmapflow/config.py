@@ -35,9 +35,8 @@ class Config:
         exceed it gets its graph on this many evenly spread surface samples, and its
         vertices get the eigenfunctions by extension
         (:func:`fmapflow.geometry.compute_basis`, ``max_points``); None = every vertex is
-        a graph node, so the cost grows with the mesh resolution.  Default 2000: on 240
-        generated chairs (about 4000 points each otherwise) the bases took 1.7x less time
-        and the maps were as accurate (0.810 against 0.799 within 0.10 across groups).
+        a graph node, so the cost grows with the mesh resolution.  Default 2000: faster
+        bases for equally accurate maps (see benchmarks/README.md, "Basis point budget").
     group_size : int
         Target size of the level-1 groups of the multi-level algorithm (30).
     interlatent_pairs : int

@@ -29,26 +29,7 @@ Shape ids
 
 from __future__ import annotations
 
-import numpy as np
-
-__all__ = ["block", "block_slice", "pad_to", "sort_shape_ids"]
-
-
-def block_slice(index: int, size: int) -> slice:
-    """Slice of block ``index`` in a padded block matrix with blocks of ``size``."""
-    return slice(index * size, (index + 1) * size)
-
-
-def block(X: np.ndarray, i: int, j: int, size: int) -> np.ndarray:
-    """Return the map block ``X_ij`` (F_i -> F_j), i.e. block row j, block column i."""
-    return X[block_slice(j, size), block_slice(i, size)]
-
-
-def pad_to(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
-    """Zero-pad ``a`` at the end of every axis up to ``shape``."""
-    out = np.zeros(shape, dtype=a.dtype)
-    out[tuple(slice(0, s) for s in a.shape)] = a
-    return out
+__all__ = ["sort_shape_ids"]
 
 
 def sort_shape_ids(ids) -> list[str]:

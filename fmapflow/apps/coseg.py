@@ -326,10 +326,9 @@ def cosegment(
     merge_effect, merge_area_ratio : float
         ``max_effect`` and ``max_area_ratio`` of :func:`merge_instances` (0: no merging).
         Defaults 0.4 and 0.35 for statistics on MRF segments (``merge_on="mrf"``); they
-        merge the four legs of the COSEG chairs (harmonized accuracy 0.891 against 0.827
-        with nearest-prototype statistics at 0.3 / 0.25) and change nothing on generated
-        chairs (0.801, and the oracle network of the tests), where looser values on
-        nearest-prototype statistics merge distinct box-like parts.
+        merge the four legs of the COSEG chairs and change nothing on generated chairs
+        (nor on the oracle network of the tests), where looser values on nearest-prototype
+        statistics merge distinct box-like parts (benchmarks/README.md, "Co-segmentation").
     merge_on : {"mrf", "nearest"}
         Where :func:`merge_instances` takes its area and signature statistics: on an MRF
         segmentation with one label per cluster (default; one more MRF pass), or on the

@@ -44,7 +44,6 @@ from typing import Any
 
 import numpy as np
 from matplotlib import colormaps
-from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from ..errors import InputError
 from ..geometry.mesh import read_trimesh
@@ -190,25 +189,9 @@ def render_labels(meshes, labels, titles, path, *, n_labels: int, ncols: int | N
             raise InputError(f"{title}: {lab.size} labels for {len(F)} faces")
         ax = fig.add_subplot(nrows, ncols, k + 1, projection="3d")
         keep = R._subsample(len(F), None, max_faces, seed + k)
-        Fk, lk = F[keep], lab[keep]
-        P = V[:, [0, 2, 1]] * np.array([1.0, -1.0, 1.0])  # +Y up, as render.py
-        tri = P[Fk]
-        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
-        shade = 0.35 + 0.65 * np.abs(nrm @ R._LIGHT)
+        lk = lab[keep]
         col = np.where((lk >= 0)[:, None], pal[np.clip(lk, 0, len(pal) - 1)], R._BASE)
-        col = np.clip(col * shade[:, None], 0, 1)
-        lw = 0.0 if len(keep) == len(F) else 0.6
-        ax.add_collection3d(Poly3DCollection(tri, facecolors=col,
-                                             edgecolors=col if lw else "none", linewidths=lw))
-        lo, hi = P.min(axis=0), P.max(axis=0)
-        c, r = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-9)
-        ax.set_xlim(c[0] - r, c[0] + r)
-        ax.set_ylim(c[1] - r, c[1] + r)
-        ax.set_zlim(c[2] - r, c[2] + r)
-        ax.set_box_aspect((1, 1, 1))
-        ax.view_init(elev=20.0, azim=-60.0)
-        ax.set_axis_off()
+        R.draw_faces(ax, V, F, keep, col)
         ax.set_title(str(title), fontsize=8)
     if suptitle:
         fig.suptitle(suptitle, fontsize=10)

@@ -562,6 +562,15 @@ def _gallery_of(st, net, reg: Region, ids, titles, path, *, first_titles, suptit
                           highlight=hl, suptitle=suptitle)
 
 
+def _ranked_gallery(st, reg: Region, res, key: str, path, *, first_titles, suptitle):
+    """The gallery of the best :data:`GALLERY_RESULTS` shapes of a ranking, titled by
+    rank, id and ``key``."""
+    shown = res["results"][:GALLERY_RESULTS]
+    return _gallery_of(st, st.network, reg, [r["id"] for r in shown],
+                       [f"{r['rank']}. {r['id']}  {r[key]:.3f}" for r in shown], path,
+                       first_titles=first_titles, suptitle=suptitle)
+
+
 def _write_json(path: Path, obj) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(obj, indent=2))
@@ -578,11 +587,9 @@ def write_retrieval(store, query: str, region=None, *, top: int | None = 10, out
     out = Path(out)
     if plot:
         t0 = time.perf_counter()
-        shown = res["results"][:GALLERY_RESULTS]
-        _gallery_of(
-            st, st.network, reg, [r["id"] for r in shown],
-            [f"{r['rank']}. {r['id']}  {r['score']:.3f}" for r in shown],
-            out / "retrieval.png", first_titles=[(str(query), f"query {query}")],
+        _ranked_gallery(
+            st, reg, res, "score", out / "retrieval.png",
+            first_titles=[(str(query), f"query {query}")],
             suptitle=f"ROI retrieval: query {query} ({reg.kind}, "
                      f"{100 * reg.area_fraction:.1f}% of its area)",
         )
@@ -604,11 +611,8 @@ def write_interpolation(store, a: str, b: str, region=None, *, t: float = 0.5,
     out = Path(out)
     if plot:
         t0 = time.perf_counter()
-        shown = res["results"][:GALLERY_RESULTS]
-        _gallery_of(
-            st, st.network, reg, [r["id"] for r in shown],
-            [f"{r['rank']}. {r['id']}  {r['distance']:.3f}" for r in shown],
-            out / "interpolation.png",
+        _ranked_gallery(
+            st, reg, res, "distance", out / "interpolation.png",
             first_titles=[(str(a), f"a = {a}"), (str(b), f"b = {b}")],
             suptitle=f"interpolation t = {t:g} between {a} and {b}",
         )

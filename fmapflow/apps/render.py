@@ -22,7 +22,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from ..errors import InputError
 
-__all__ = ["render_gallery", "scatter_plot", "MAX_FACES"]
+__all__ = ["MAX_FACES", "draw_faces", "render_gallery", "scatter_plot"]
 
 MAX_FACES = 4000
 _BASE = np.array([0.72, 0.74, 0.78])
@@ -84,20 +84,25 @@ def _subsample(n_faces: int, mask, max_faces: int, seed: int) -> np.ndarray:
 
 
 def _draw_mesh(ax, V, F, mask, *, max_faces: int, seed: int, elev: float, azim: float):
+    keep = _subsample(len(F), mask, max_faces, seed)
+    col = np.tile(_BASE, (len(keep), 1))
+    if mask is not None:
+        col[mask[keep]] = _HIGHLIGHT
+    draw_faces(ax, V, F, keep, col, elev=elev, azim=azim)
+
+
+def draw_faces(ax, V, F, keep, colors, *, elev: float = 20.0, azim: float = -60.0) -> None:
+    """Draw faces ``F[keep]`` of a +Y-up mesh with per-face ``colors`` (len(keep), 3),
+    two-sided Lambert shading, on a 3-D axis with equal aspect and no frame."""
     n_all = len(F)
-    keep = _subsample(n_all, mask, max_faces, seed)
     F = F[keep]
-    m = None if mask is None else mask[keep]
     # Plot coordinates: x -> x, -z -> y (depth), y -> z (up) for +Y-up meshes.
     P = V[:, [0, 2, 1]] * np.array([1.0, -1.0, 1.0])
     tri = P[F]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     shade = 0.35 + 0.65 * np.abs(n @ _LIGHT)  # two-sided Lambert
-    col = np.tile(_BASE, (len(F), 1))
-    if m is not None:
-        col[m] = _HIGHLIGHT
-    col = np.clip(col * shade[:, None], 0, 1)
+    col = np.clip(np.asarray(colors, dtype=float) * shade[:, None], 0, 1)
     # Edges in the face colour close the pin holes a face subsample leaves.
     lw = 0.0 if len(keep) == n_all else 0.6
     pc = Poly3DCollection(tri, facecolors=col, edgecolors=col if lw else "none", linewidths=lw)

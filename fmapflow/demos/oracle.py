@@ -64,6 +64,65 @@ def _vertex_errors(pred, true, target: Shape) -> np.ndarray:
     return np.linalg.norm(v[pred] - v[true], axis=1) / np.sqrt(target.area)
 
 
+def _oracle_correspondences(data, truths, outlier_fraction: float, rng):
+    """(pairs, PairCorrespondences with outliers, clean (C, D) per pair) of every ordered
+    pair: the generator's true images of the samples, a fraction replaced by random
+    vertices."""
+    N = len(data)
+    pairs, Cs, Ds, clean = [], [], [], []
+    for i in range(N):
+        for j in range(N):
+            if i == j:
+                continue
+            src_v = data[i].samples
+            img = true_correspondence(truths[i], truths[j], vertices=src_v)
+            clean.append(point_correspondences(data[i].basis, data[j].basis, src_v, img))
+            n_out = int(round(outlier_fraction * src_v.size))
+            bad = rng.choice(src_v.size, n_out, replace=False)
+            img = img.copy()
+            img[bad] = rng.integers(0, data[j].shape.n_vertices, n_out)
+            C, D = point_correspondences(data[i].basis, data[j].basis, src_v, img)
+            pairs.append((i, j))
+            Cs.append(C)
+            Ds.append(D)
+    corr = PairCorrespondences.from_arrays(
+        np.array(pairs), Cs, Ds, basis_sizes=np.array([d.basis.K for d in data]),
+        source="demo",
+    )
+    return pairs, corr, clean
+
+
+def _score(data, truths, pairs, corr, clean, X, net, rng, *, eval_pairs: int,
+           eval_vertices: int) -> tuple[dict[str, list], int]:
+    """Errors of each method's maps on held-out vertices of random ordered pairs."""
+    names = ["pairwise (1), no outliers", "pairwise (1)", "low-rank (7)", "network (7)+(8)"]
+    errs: dict[str, list] = {name: [] for name in names}
+    n_no_image = 0
+    K = corr.K
+    pick = rng.choice(len(pairs), min(eval_pairs, len(pairs)), replace=False)
+    for p in pick:
+        i, j = pairs[p]
+        si, sj = data[i].shape, data[j].shape
+        true = true_correspondence(truths[i], truths[j])
+        verts = rng.choice(si.n_vertices, min(eval_vertices, si.n_vertices), replace=False)
+        has = true[verts] >= 0
+        n_no_image += int((~has).sum())
+        verts = verts[has]
+        Ki, Kj = corr.basis_sizes[i], corr.basis_sizes[j]
+        ev_i = data[i].basis.evecs[: si.n_vertices]
+        ev_j = data[j].basis.evecs[: sj.n_vertices]
+        maps = {
+            "pairwise (1), no outliers": least_squares_map(*clean[p]),
+            "pairwise (1)": least_squares_map(corr.C[p, :Ki], corr.D[p, :Kj]),
+            "low-rank (7)": X[j * K : j * K + Kj, i * K : i * K + Ki],
+            "network (7)+(8)": net.map(i, j),
+        }
+        for name, Xij in maps.items():
+            pred = fmap_to_pointmap(Xij, ev_i[verts], ev_j, method="nn")
+            errs[name].append(_vertex_errors(pred, true[verts], sj))
+    return errs, n_no_image
+
+
 def run_demo(
     out: str | Path,
     *,
@@ -102,26 +161,7 @@ def run_demo(
     rng = np.random.default_rng(seed)
 
     t_corr = time.perf_counter()
-    pairs, Cs, Ds, clean = [], [], [], []
-    for i in range(N):
-        for j in range(N):
-            if i == j:
-                continue
-            src_v = data[i].samples
-            img = true_correspondence(truths[i], truths[j], vertices=src_v)
-            clean.append(point_correspondences(data[i].basis, data[j].basis, src_v, img))
-            n_out = int(round(outlier_fraction * src_v.size))
-            bad = rng.choice(src_v.size, n_out, replace=False)
-            img = img.copy()
-            img[bad] = rng.integers(0, shapes[j].n_vertices, n_out)
-            C, D = point_correspondences(data[i].basis, data[j].basis, src_v, img)
-            pairs.append((i, j))
-            Cs.append(C)
-            Ds.append(D)
-    corr = PairCorrespondences.from_arrays(
-        np.array(pairs), Cs, Ds, basis_sizes=np.array([d.basis.K for d in data]),
-        source="demo",
-    )
+    pairs, corr, clean = _oracle_correspondences(data, truths, outlier_fraction, rng)
     log.info(
         "correspondences: %d ordered pairs in %.1f s", len(pairs), time.perf_counter() - t_corr
     )
@@ -139,32 +179,8 @@ def run_demo(
         t_rec, rec.iterations, t_ext, lat.latent_dim,
     )
 
-    # Score on held-out vertices of random ordered pairs.
-    names = ["pairwise (1), no outliers", "pairwise (1)", "low-rank (7)", "network (7)+(8)"]
-    errs: dict[str, list] = {name: [] for name in names}
-    n_no_image = 0
-    K = corr.K
-    pick = rng.choice(len(pairs), min(eval_pairs, len(pairs)), replace=False)
-    for p in pick:
-        i, j = pairs[p]
-        true = true_correspondence(truths[i], truths[j])
-        verts = rng.choice(shapes[i].n_vertices, min(eval_vertices, shapes[i].n_vertices),
-                           replace=False)
-        has = true[verts] >= 0
-        n_no_image += int((~has).sum())
-        verts = verts[has]
-        Ki, Kj = corr.basis_sizes[i], corr.basis_sizes[j]
-        ev_i = data[i].basis.evecs[: shapes[i].n_vertices]
-        ev_j = data[j].basis.evecs[: shapes[j].n_vertices]
-        maps = {
-            "pairwise (1), no outliers": least_squares_map(*clean[p]),
-            "pairwise (1)": least_squares_map(corr.C[p, :Ki], corr.D[p, :Kj]),
-            "low-rank (7)": rec.X[j * K : j * K + Kj, i * K : i * K + Ki],
-            "network (7)+(8)": net.map(i, j),
-        }
-        for name, X in maps.items():
-            pred = fmap_to_pointmap(X, ev_i[verts], ev_j, method="nn")
-            errs[name].append(_vertex_errors(pred, true[verts], shapes[j]))
+    errs, n_no_image = _score(data, truths, pairs, corr, clean, rec.X, net, rng,
+                              eval_pairs=eval_pairs, eval_vertices=eval_vertices)
     thresholds = np.linspace(0, 0.25, 26)
     curves, table = {}, {}
     for name, e in errs.items():

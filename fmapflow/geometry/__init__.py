@@ -13,7 +13,7 @@ from .basis import (
     vertex_functions,
 )
 from .descriptors import D2_RANGE, d2_descriptor
-from .laplacian import barycentric_mass, cotan_laplacian, knn_graph_laplacian, mean_curvature
+from .laplacian import cotan_laplacian, knn_graph_laplacian, mean_curvature
 from .mesh import (
     SUPPORTED_EXTENSIONS,
     Collection,
@@ -33,7 +33,6 @@ __all__ = [
     "Basis",
     "Collection",
     "Shape",
-    "barycentric_mass",
     "choose_method",
     "compute_basis",
     "cotan_laplacian",

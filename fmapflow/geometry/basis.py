@@ -520,9 +520,9 @@ def compute_basis(
         out-of-sample extension with the graph's kernel and zero mass: ``points`` are still
         the vertices followed by the samples, so every vertex-indexed use is unchanged, but
         the cost no longer grows with the mesh resolution.  On a 2562-vertex sphere, 2000
-        nodes give eigenvalues within 6.7% (5.8% with all 4000 vertices and samples); on
-        generated chairs the bases take 1.7x less time for equally accurate maps.  None
-        (default): every vertex is a node.
+        nodes give eigenvalues nearly as accurate as all vertices and samples (within ~7%);
+        cost and map accuracy on generated chairs: benchmarks/README.md ("Basis point
+        budget").  None (default): every vertex is a node.
 
     Returns
     -------

@@ -14,27 +14,9 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-__all__ = ["cotan_laplacian", "knn_graph_laplacian", "barycentric_mass", "mean_curvature"]
+__all__ = ["cotan_laplacian", "knn_graph_laplacian", "mean_curvature"]
 
 logger = logging.getLogger("fmapflow.geometry")
-
-
-def barycentric_mass(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Lumped barycentric mass: a third of the area of every incident face.
-
-    Parameters
-    ----------
-    vertices : ndarray, shape (n, 3)
-    faces : ndarray of int, shape (f, 3)
-
-    Returns
-    -------
-    ndarray, shape (n,)
-        Sums to the surface area.
-    """
-    v = vertices[faces]
-    area = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
-    return np.bincount(faces.ravel(), weights=np.repeat(area / 3.0, 3), minlength=len(vertices))
 
 
 def cotan_laplacian(vertices: np.ndarray, faces: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:

@@ -39,15 +39,20 @@ class RigidMatcher(Matcher):
                 **options) -> RigidShape:
         return rigid_shape(shape, sample_ids=samples, seed=seed, **options)
 
-    def match(self, data: Sequence[MatchData], pairs, out, dist, *, n_candidates,
-              round_trip, options) -> None:
+    @staticmethod
+    def _batch(data, pairs, out, n_candidates, round_trip, options):
+        """(alignment options, max_distance, m, per-shape data, pairs + missing reverses)."""
         options = dict(options)
         max_distance = options.pop("max_distance", None)
         options.pop("k", None)
+        return (options, max_distance, out.shape[1] // n_candidates,
+                [d.payload for d in data], with_reverse(pairs, round_trip))
+
+    def match(self, data: Sequence[MatchData], pairs, out, dist, *, n_candidates,
+              round_trip, options) -> None:
         c = n_candidates
-        m = out.shape[1] // c
-        shapes = [d.payload for d in data]
-        need = with_reverse(pairs, round_trip)
+        options, max_distance, m, shapes, need = self._batch(data, pairs, out, c, round_trip,
+                                                             options)
         al = align_pairs(shapes, need, k=c, **options)
         row = {(int(a), int(b)): r for r, (a, b) in enumerate(need)}
         for k in range(c):

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..errors import InputError
-from .matcher import MatchData, Requirements, with_reverse
+from .matcher import MatchData, Requirements
 from .matcher_rigid import RigidMatcher
 from .rigid import RigidShape, nearest_vertices
 from .upright import align_upright_pairs
@@ -30,13 +30,9 @@ class UprightMatcher(RigidMatcher):
 
     def match(self, data: Sequence[MatchData], pairs, out, dist, *, n_candidates,
               round_trip, options) -> None:
-        options = dict(options)
-        max_distance = options.pop("max_distance", None)
-        options.pop("k", None)
         c = n_candidates
-        m = out.shape[1] // c
-        shapes = [d.payload for d in data]
-        need = with_reverse(pairs, round_trip)
+        options, max_distance, m, shapes, need = self._batch(data, pairs, out, c, round_trip,
+                                                             options)
         try:
             found = align_upright_pairs(shapes, need, k=c, **options)
         except ValueError as exc:

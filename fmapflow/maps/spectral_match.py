@@ -18,14 +18,15 @@ Per shape (:func:`precompute_shape` -> :class:`SpectralShape`)
       computed like a pair map with the sign of the orientation term flipped.  Composing a
       pair map with it gives its symmetric alternative for free.
 
-Per ordered pair (:func:`match_pair`), about 10-15 ms on one core
+Per ordered pair (:func:`match_pair`), milliseconds on one core (benchmarks/README.md,
+"Pairwise matching")
     1. descriptor preservation + Laplacian commutativity + orientation, least squares at
        ``k_init`` (~20): one ``k_init^2`` positive definite system (:func:`fit_fmap`);
     2. the same energy minimized over *orthogonal* maps by a few generalized power
        iterations (:func:`orthogonal_refine`).  Without it the orientation term, being
        homogeneous, shrinks the antisymmetric part of the map instead of orienting it; with
-       it the orientation term works (SHREC'07 armadillo, k_init only: 21 % -> 54 % of the
-       points within 0.1);
+       it the orientation term works (on SHREC'07 armadillo it more than doubles the
+       points within 0.1 at ``k_init``);
     3. ZoomOut (Melzi et al. 2019) on the refinement points from ``k_init`` to ``k_final``,
        the nearest-neighbour searches on spectral coordinates *plus weighted pointwise
        descriptors* (keeps ZoomOut from drifting on non-isometric pairs; +10-20 points);
@@ -343,8 +344,8 @@ def round_trip_error(
 
     A landmark-free reliability signal for individual correspondences: on SHREC'07 the
     points whose round trip (with the two independently computed maps of a pair) ends
-    within 0.05 of the start are right (within 0.10) 74-83 % of the time, against 43-64 %
-    for all points (fourleg, human).  A network can drop the others (``dst_vertices = -1``
+    within 0.05 of the start are right (within 0.10) markedly more often than the points
+    overall.  A network can drop the others (``dst_vertices = -1``
     in :func:`fmapflow.maps.functional.point_correspondences`); both ordered pairs are
     computed anyway.
 

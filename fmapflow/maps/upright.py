@@ -3,9 +3,8 @@
 A similarity transform cannot map a stool onto a chair, nor a bar chair onto a dining
 chair: the proportions of their parts differ (a bar chair's legs are two thirds of its
 height, a dining chair's less than half), so the best similarity puts the stool's seat on
-the chair's back (measured on COSEG, ``benchmarks/bench_upright.py``: the samples of the
-stools and bar chairs land on the right part for 0.39-0.59 of them with the rigid matcher,
-0.77-0.80 with this one; over all pairs 0.773 and 0.890).  For a
+the chair's back (on COSEG the rigid matcher puts far fewer of the stools' and bar chairs'
+samples on the right part than this one; benchmarks/README.md, "Upright matcher").  For a
 collection that is *upright* (a known up axis, as in repositories of furniture) a richer
 transform fixes this:
 
@@ -30,17 +29,16 @@ finds the ``n_support`` largest ones per shape, and every (source, target) pair 
 is a start (the warp sends the floor to the floor and one support height onto the
 other), as is the plain start (floor to floor, top to top).  The start pairing the two
 largest supports is preferred unless another start's residual is smaller by more than
-``margin``: in a prototype on COSEG the preferred start's maps were right more often than
-the lowest residual's (0.81 against 0.79 label agreement for the stools and bar chairs).
+``margin``: on COSEG the preferred start's maps are right more often than the lowest
+residual's (for the stools and bar chairs).
 Every start runs a coarse ICP on few points; the preferred and the best ones go on to
 the fine ICP.
 
 Two implementations: :func:`align_upright` (one pair, k-d trees and
 :func:`scipy.optimize.lsq_linear`: the reference) and :func:`align_upright_pairs` (many
 pairs as one array program with the rigid matcher's voxel-grid look-ups and a closed-form
-warp solver; what :func:`fmapflow.maps.initial.match_samples` uses).  On the COSEG chairs
-(``benchmarks/bench_upright.py``) they take 88.9 and 13.7 ms per pair for the same
-accuracy (0.884 and 0.890 label agreement), the rigid matcher 4.7 ms.  The height warp
+warp solver; what :func:`fmapflow.maps.initial.match_samples` uses), several times faster
+for the same accuracy (benchmarks/README.md, "Upright matcher").  The height warp
 (model, fit and batched solver) is in :mod:`fmapflow.maps.upright_warp`.
 """
 
@@ -511,8 +509,8 @@ def align_upright_pairs(
     matcher (error up to about a voxel) instead of k-d trees, and the warp's bounded
     least squares solved in closed form where the bound is inactive.  The coarse stage
     uses 128 points (the reference 256): as accurate on COSEG, in a quarter less time.
-    14 ms per pair with the defaults against 89 ms for :func:`align_upright`, with the
-    same accuracy (``benchmarks/bench_upright.py``).
+    Several times faster than :func:`align_upright` for the same accuracy
+    (benchmarks/README.md, "Upright matcher").
 
     Parameters
     ----------

@@ -236,16 +236,15 @@ def default_lambda(corr: PairCorrespondences, *, floor: float = 8.0) -> float:
     """Default weight of the data term in (7).
 
     The paper's value ``1 / sqrt(D)`` (D = mean vertex degree of the pair graph), kept at
-    least ``floor * lambda_zero(corr)``.  On small graphs the paper's value is within a
-    small factor of :func:`lambda_zero` (measured 2.3-3.5x for N = 2..20), where the
-    nuclear norm wins against the data and the solution shrinks or collapses.  Measured on
-    planted partial networks (20-40 % outliers, N = 5..20): exact recovery needs lam from
-    5-8 lambda_zero at N = 5-6 and stays exact up to 12 lambda_zero at N = 20 with 40 %
-    outliers (beyond that the outliers start to pull X).  Hence ``floor = 8``.  A larger
-    lam moves (7) toward per-pair robust L2,1 regression, which keeps rejecting outliers.
-    The floor grows slower than the paper's value with the degree, but it is still the
-    active one at the paper's sizes (K = 30, m = 60, 20 % outliers: 1.9x the paper's value
-    at N = 30, 1.4x at N = 60, 1.15x at N = 100); ``lam`` overrides it everywhere.
+    least ``floor * lambda_zero(corr)``.  On small graphs the paper's value is only a
+    small factor above :func:`lambda_zero`, where the nuclear norm wins against the data
+    and the solution shrinks or collapses.  On planted partial networks (20-40 % outliers)
+    exact recovery needs lam of about 5-8 lambda_zero on the smallest graphs and holds up
+    to about 12 lambda_zero (beyond that the outliers start to pull X); hence
+    ``floor = 8``.  A larger lam moves (7) toward per-pair robust L2,1 regression, which
+    keeps rejecting outliers.  The floor grows slower than the paper's value with the
+    degree, but it is still the active one at the paper's sizes (benchmarks/README.md,
+    "Model notes"); ``lam`` overrides it everywhere.
     """
     paper = 1.0 / np.sqrt(max(corr.degree(), 1.0))
     return float(max(paper, floor * lambda_zero(corr)))

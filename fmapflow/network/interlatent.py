@@ -21,8 +21,9 @@ Two solvers share one entry point, :func:`interlatent_map`:
     Iteratively reweighted least squares in numpy: weights ``1 / max(||r_pc||, eps)``
     with ``eps`` annealed (majorize-minimize steps of the Huber-smoothed objective), the
     normal equations grouped by distinct A_p and solved by Cholesky or matrix-free PCG
-    (``linear_solver``), and a stop on a certified duality gap.  On problems of a real
-    60-shape multi-level run: 0.05-0.12 s and 6-10 iterations at tol = 1e-6.
+    (``linear_solver``), and a stop on a certified duality gap; 6-10 iterations at
+    tol = 1e-6 on the problems of a multi-level run (timings: benchmarks/README.md,
+    "Inter-latent problem").
 ``"cvxpy"`` (:mod:`~fmapflow.network.interlatent_reference`)
     The reference: (12) in CVXPY with auxiliary variables, solved by Clarabel (interior
     point, accurate) or SCS.  Seconds to minutes: small problems only.

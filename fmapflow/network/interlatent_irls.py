@@ -17,12 +17,11 @@ is ``X -> sum_j G_j X M_j`` with ``G_j = A_j^T A_j`` and
 ``M_j = sum_{t(p)=j} B_p W_p B_p^T`` -- J ~ 8 terms instead of P.
 
 Linear solves (``linear_solver``).  "cholesky": the (L_l L_k)^2 normal matrix
-``sum_j G_j (x) M_j`` is assembled and factored (the original path; ~0.1 s per
-factorization at L = 40).  "cg" (the "auto" choice when L_l L_k > 400):
-matrix-free preconditioned conjugate gradients on X, warm-started from the previous
-iterate, to relative residual 1e-13; the preconditioner is the nearest Kronecker
-product ``G* (x) M*`` of the operator (exact for J = 1), inverted by
-eigendecompositions; ~10-20 CG iterations of ~0.1 ms per IRLS step.
+``sum_j G_j (x) M_j`` is assembled and factored (~0.1 s per factorization at L = 40).
+"cg" (the "auto" choice when L_l L_k > 400): matrix-free preconditioned conjugate
+gradients on X, warm-started from the previous iterate, to relative residual 1e-13; the
+preconditioner is the nearest Kronecker product ``G* (x) M*`` of the operator (exact for
+J = 1), inverted by eigendecompositions; ~10-20 CG iterations of ~0.1 ms per IRLS step.
 
 Stopping.  Once the relative objective change is below ``tol`` the duality gap is
 certified (see ``interlatent_map``) with, cheapest first: the projection of ``W R`` onto
@@ -34,14 +33,10 @@ several iterations earlier on real inter-latent problems, where no column fits e
 Every candidate is a feasible dual point up to the residual of its linear solve, which is
 charged to the gap (``||E||_F ||X||_F``).
 
-Measured (one core, OPENBLAS_NUM_THREADS=1): problems captured from a real 60-shape
-multi-level run (P = 60, K = 30, L = 30-36, 8 targets): the original code took
-1.0-2.7 s and 15-18 iterations (two of six stalled at gap ~5e-5), this one
-0.05-0.12 s and 6-10 iterations, all certified at tol = 1e-6; the run-structured
-planted benchmark at L = 40 (benchmarks/bench_interlatent.py): 0.04-0.08 s, against
-~1 s for the dense path in the same run (12x noisy, 23x noise-free).  Slowly
-converging cases (no column fits exactly, tight tol) need ~25 iterations for
-tol = 1e-9.
+Inter-latent problems of a multi-level run (P = 60, K = 30, L = 30-36, 8 targets) take
+6-10 iterations to a certified tol = 1e-6; slowly converging cases (no column fits
+exactly, tight tol) need ~25 iterations for tol = 1e-9.  Timings: benchmarks/README.md
+("Inter-latent problem", bench_interlatent).
 """
 
 from __future__ import annotations

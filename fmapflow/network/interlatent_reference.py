@@ -2,8 +2,9 @@
 
 (12) with auxiliary variables ``U_p = A_p X`` or ``Z_p = X B_p`` (whichever is smaller),
 so that each second-order cone touches L_k or L_l unknowns instead of all L_l L_k, solved
-by Clarabel (interior point, accurate) or SCS.  About a second for a few small pairs,
-~10 s for 3 pairs at L = K = 30, tens of seconds to minutes at 10 pairs.
+by Clarabel (interior point, accurate) or SCS.  Seconds for a few pairs at L = K = 30,
+up to minutes at 10 pairs: small problems only (benchmarks/README.md, "Inter-latent
+problem").
 """
 
 from __future__ import annotations

@@ -67,7 +67,7 @@ def joint_diagonalize(
             c, s = np.cos(theta), np.sin(theta)
             biggest = max(biggest, float(np.abs(s).max()))
             # one dense product per round: at L ~ 30 BLAS beats updating only the touched
-            # rows and columns by fancy indexing (measured 2x)
+            # rows and columns by fancy indexing (about twice as fast)
             Rm = np.eye(L)
             Rm[p, p] = c
             Rm[q, q] = c

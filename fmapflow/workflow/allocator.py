@@ -5,9 +5,9 @@ Dask's nanny starts every worker with ``MALLOC_TRIM_THRESHOLD_=65536``
 Setting any malloc threshold also switches off glibc's *dynamic* mmap threshold, which
 otherwise rises to the size of the large temporaries a process keeps freeing.  It then stays
 at 128 KiB: every NumPy temporary above that size (a 900 x 900 block of (7) is 6.5 MB) is a
-fresh ``mmap`` whose pages fault in and are zeroed, and is unmapped again when freed.  On a
-level-1 group of 28 generated chairs that made the task 1.8x slower in a worker than in a
-plain process (17.5 s against 9.6 s; matching 2.9x, (8) 3.3x slower).
+fresh ``mmap`` whose pages fault in and are zeroed, and is unmapped again when freed, which
+makes a level-1 task markedly slower in a worker than in a plain process
+(benchmarks/README.md, "Worker allocator").
 
 :func:`tune_allocator` restores a high mmap threshold (32 MiB, glibc's own upper bound for
 the dynamic one) and trims only above 128 MiB of free heap, once per process;

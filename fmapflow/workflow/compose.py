@@ -10,7 +10,7 @@ import numpy as np
 from .allocator import worker_task
 from .level1 import worker_name
 from .schema import NETWORK, level_path, network_path
-from .store import RunStore
+from .store import RunStore, open_task
 
 __all__ = ["PINV_RCOND", "compose_batch", "composed_maps"]
 
@@ -71,11 +71,10 @@ def composed_maps(
 def compose_batch(store_path: str, batch: int, shapes: list[int], *deps: Any) -> dict[str, Any]:
     """Compose ``Y_i`` in the unified latent space for a batch of shapes (10).
     Writes ``network/<batch>``."""
-    store = RunStore(store_path, mode="r+")
     node = network_path(batch)
-    done = store.finished(node)
-    if done is not None:
-        return {"status": "skipped", "node": node, **done.get("summary", {})}
+    store, skipped = open_task(store_path, node)
+    if skipped is not None:
+        return skipped
     t0 = time.perf_counter()
     top = len(store.meta["hierarchy"]["levels"])
     ids, Y, _ = composed_maps(store, top, 0, shapes)

@@ -30,16 +30,15 @@ from ..network.grouping import latent_graph
 from ..network.solve import solve_single_level
 from .allocator import worker_task
 from .schema import LEVEL1, level_path
-from .store import RunStore
+from .store import RunStore, open_task
 
 __all__ = ["EXTRACTION_TOL", "LEVEL1_TOL", "scan_batch", "solve_shape_group", "worker_name"]
 
 log = get_logger("fmapflow.workflow.tasks")
 
-# Stopping tolerances of (7) on level-1 groups and of (8) at every level.  On a group of
-# 30 generated chairs, 1e-3 instead of the solvers' default 1e-4 halved the ADMM iterations
-# (70 -> 35) and the Gauss-Newton steps (50 -> 21) and changed the fraction of points
-# within 0.10 by less than 0.002 (benchmarks/bench_multilevel.py measures the full run).
+# Stopping tolerances of (7) on level-1 groups and of (8) at every level.  1e-3 instead of
+# the solvers' default 1e-4 halves the ADMM iterations and the Gauss-Newton steps at the
+# same accuracy (benchmarks/bench_multilevel.py measures the full run).
 LEVEL1_TOL = 1e-3
 EXTRACTION_TOL = 1e-3
 
@@ -315,11 +314,10 @@ def solve_shape_group(
     Shapes whose basis fails are set aside (listed in the result) and the group is solved
     without them.  Writes ``levels/1/<group>``.
     """
-    store = RunStore(store_path, mode="r+")
     node = level_path(1, group)
-    done = store.finished(node)
-    if done is not None:
-        return {"status": "skipped", "node": node, **done.get("summary", {})}
+    store, skipped = open_task(store_path, node)
+    if skipped is not None:
+        return skipped
     t0 = time.perf_counter()
     cfg = Config(**config)
     matcher = get_matcher(cfg.matcher)

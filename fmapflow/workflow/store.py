@@ -37,7 +37,7 @@ from ..errors import InputError
 from ..log import get_logger
 from .schema import FORMAT, FORMAT_VERSION, READABLE_VERSIONS, NodeSpec
 
-__all__ = ["MARKER", "RunStore", "digest", "versions"]
+__all__ = ["MARKER", "RunStore", "digest", "open_task", "versions"]
 
 MARKER = "_done"
 
@@ -262,6 +262,16 @@ class RunStore:
 
     def has(self, path: str) -> bool:
         return path in self.root
+
+
+def open_task(store_path: str, node: str) -> tuple[RunStore, dict[str, Any] | None]:
+    """A task's start: the store opened for writing, and the result the task returns at
+    once (``status="skipped"``) when its node is already finished and verified."""
+    store = RunStore(store_path, mode="r+")
+    done = store.finished(node)
+    if done is None:
+        return store, None
+    return store, {"status": "skipped", "node": node, **done.get("summary", {})}
 
 
 def _chunks(a: np.ndarray) -> tuple[int, ...]:

@@ -28,7 +28,7 @@ from .allocator import worker_task
 from .compose import PINV_RCOND, composed_maps
 from .level1 import EXTRACTION_TOL, choose, network_basis, pad_columns, reps_count, worker_name
 from .schema import INIT, UPPER, init_path, level_path
-from .store import RunStore
+from .store import RunStore, open_task
 from .stored import StoredBasis
 
 __all__ = ["init_tasks", "interlatent_task", "keep_member_spaces", "solve_latent_group"]
@@ -38,9 +38,8 @@ __all__ = ["init_tasks", "interlatent_task", "keep_member_spaces", "solve_latent
 INTERLATENT_TOL = 1e-4
 
 # Stopping tolerance of (7) on latent spaces.  The upper-level solve is one serial task
-# (the speed-up's bound); on the 1000-chair level-2 problem (33 latent spaces, 418 pairs)
-# 1e-3 took 135 ADMM iterations instead of 285 at the default 1e-4, and moved X by 0.7 %
-# (3e-4: 200 iterations, 0.2 %).
+# (the speed-up's bound); 1e-3 about halves its ADMM iterations against the default 1e-4
+# and moves X by under 1 %.
 UPPER_LEVEL_TOL = 1e-3
 
 # Directions of a member's latent space that the upper level maps with less gain than
@@ -54,8 +53,8 @@ def _contract(X: np.ndarray) -> np.ndarray:
     Latent bases are (softly) orthonormal, so a map between latent spaces is at most an
     isometry.  Directions of a source latent space that none of the sampled shape pairs
     excites are undetermined in (12) (the latent dimension exceeds K, so each shape sees
-    only a K-dimensional slice) and come out with arbitrary gains (up to ~9 measured),
-    which then dominate sigma_max in (9) at the next level and cut real latent functions.
+    only a K-dimensional slice) and come out with arbitrary gains (well above 1), which
+    then dominate sigma_max in (9) at the next level and cut real latent functions.
     """
     U, s, Vt = np.linalg.svd(X, full_matrices=False)
     return (U * np.minimum(s, 1.0)) @ Vt
@@ -97,9 +96,12 @@ class _Level1Cache:
     NAMES = ("members", "reps", "rep_offsets", "rep_vertices", "rep_faces", "offsets",
              "evecs", "evals", "samples")
 
-    def __init__(self, store: RunStore, matcher):
+    def __init__(self, store: RunStore, matcher, cfg: Config):
         self.store = store
         self.matcher = matcher
+        self.cfg = cfg
+        self.group_of = _group_of_shape(store)
+        self.shapes: dict[int, tuple] = {}
         # the matcher's stored per-shape data of the representatives (absent in stores
         # of older versions, or for matchers that keep none)
         self.prefix = (None if matcher.stored_prefix is None
@@ -137,6 +139,20 @@ class _Level1Cache:
                          samples=np.asarray(samples, dtype=np.int64), payload=payload,
                          n_vertices=mesh.n_vertices, area=float(mesh.area))
 
+    def shape_data(self, s: int):
+        """(stored basis, samples, matching data) of representative shape s (cached)."""
+        if s not in self.shapes:
+            g = self.group_of[s]
+            shape, b, smp = self.representative(g, s)
+            md = self.match_data(g, s, shape, smp)
+            if md is None:
+                big = (network_basis(shape, self.cfg, self.matcher)[1]
+                       if self.matcher.basis_size is not None else None)
+                md = prepare_matching(shape, smp, matcher=self.matcher.name, basis=big,
+                                      seed=self.cfg.seed)
+            self.shapes[s] = (b, smp, md)
+        return self.shapes[s]
+
     def representative(self, group: int, shape: int):
         """(mesh, stored basis, samples) of a representative shape of a level-1 group."""
         d = self.node(group)
@@ -151,6 +167,51 @@ class _Level1Cache:
 
 
 # -- upper levels: (12) and the latent-space solve --------------------------------------
+def _edge_problems(groups: _Level1Cache, pp, src, dst):
+    """The data of (12) in both directions of one edge, from the matched shape pairs.
+
+    ``pp`` lists (a, b) positions into ``src`` and ``dst``, each ``(ids, Y, Y_pinv)`` of a
+    side's representatives (composed maps (10) into its latent space).  Returns ``fwd``,
+    ``bwd``: lists (A, B, D) with A = Y_b^+ (K, L_to), B = Y_a C (L_from, m), D (K, m).
+    """
+    src_ids, src_Y, src_Yp = src
+    dst_ids, dst_Y, dst_Yp = dst
+    # one match call over the sampled pairs (shapes indexed locally)
+    local = sorted({int(src_ids[a]) for a, _ in pp} | {int(dst_ids[b]) for _, b in pp})
+    loc = {s: k for k, s in enumerate(local)}
+    data = [groups.shape_data(s) for s in local]
+    pairs = np.array([[loc[int(src_ids[a])], loc[int(dst_ids[b])]] for a, b in pp])
+    matches = match_samples([d[2] for d in data], pairs)
+    fwd: tuple[list, list, list] = ([], [], [])
+    bwd: tuple[list, list, list] = ([], [], [])
+    for (a, b), (li, lj), img in zip(pp, pairs, matches, strict=True):
+        bi, smp_i, _ = data[li]
+        bj, _, _ = data[lj]
+        img = np.asarray(img)
+        keep = img >= 0  # unreliable matches are left out in both directions
+        if not keep.any():
+            continue
+        src_pts, dst_pts = np.asarray(smp_i)[keep], img[keep]
+        C, D = point_correspondences(bi, bj, src_pts, dst_pts)
+        fwd[0].append(dst_Yp[b])       # (K, L_nb)
+        fwd[1].append(src_Y[a] @ C)     # (L_member, m)
+        fwd[2].append(D)
+        C, D = point_correspondences(bj, bi, dst_pts, src_pts)
+        bwd[0].append(src_Yp[a])
+        bwd[1].append(dst_Y[b] @ C)
+        bwd[2].append(D)
+    return fwd, bwd
+
+
+def _solve_edge(A, B, Dm, Lmax: int):
+    """(12) for one direction of an edge: the contracted map, zero-padded to Lmax."""
+    B, Dm = pad_columns(B), pad_columns(Dm)
+    res = interlatent_map(np.stack(A), np.stack(B), np.stack(Dm), tol=INTERLATENT_TOL)
+    X = np.zeros((Lmax, Lmax))
+    X[: res.X.shape[0], : res.X.shape[1]] = _contract(res.X)
+    return X, res
+
+
 def init_tasks(edges) -> dict[int, list[int]]:
     """Inter-latent work of an upper-level group by task: member ``a`` -> the partners
     ``b > a`` of its edges.  Each unordered edge is one task's, which solves (12) in both
@@ -172,82 +233,35 @@ def interlatent_task(
     each of its ``neighbors`` (positions in the group's member list, see :func:`init_tasks`),
     in both directions, from ``config.interlatent_pairs`` random shape pairs per edge
     matched once.  Writes ``levels/<level>/<group>/init/<member>``."""
-    store = RunStore(store_path, mode="r+")
     node = init_path(level, group, member)
-    done = store.finished(node)
-    if done is not None:
-        return {"status": "skipped", "node": node, **done.get("summary", {})}
+    store, skipped = open_task(store_path, node)
+    if skipped is not None:
+        return skipped
     t0 = time.perf_counter()
     cfg = Config(**config)
     h = store.meta["hierarchy"]
     sub_groups = h["levels"][level - 1][group]  # level-(level-1) group ids of the members
     rng = np.random.default_rng([cfg.seed, level, group, member])
-    g_of = _group_of_shape(store)
-    cache: dict[int, Any] = {}
-    matcher = get_matcher(cfg.matcher)
-    groups = _Level1Cache(store, matcher)
-
-    def shape_data(s: int):
-        """(basis, samples, matching data) of representative shape s."""
-        if s not in cache:
-            shape, b, smp = groups.representative(g_of[s], s)
-            md = groups.match_data(g_of[s], s, shape, smp)
-            if md is None:
-                big = (network_basis(shape, cfg, matcher)[1]
-                       if matcher.basis_size is not None else None)
-                md = prepare_matching(shape, smp, matcher=cfg.matcher, basis=big,
-                                      seed=cfg.seed)
-            cache[s] = (b, smp, md)
-        return cache[s]
+    groups = _Level1Cache(store, get_matcher(cfg.matcher), cfg)
 
     def side(pos: int):
         reps = _representatives(store, level - 1, int(sub_groups[pos]), cfg)
         return composed_maps(store, level - 1, int(sub_groups[pos]), reps)
 
-    def solve(A, B, Dm):
-        res = interlatent_map(np.stack(A), np.stack(B), np.stack(Dm), tol=INTERLATENT_TOL)
-        X = np.zeros((Lmax, Lmax))
-        X[: res.X.shape[0], : res.X.shape[1]] = _contract(res.X)
-        return X, res
-
-    src_ids, src_Y, src_Yp = side(member)
+    src = side(member)
     Lmax = int(_member_dims(store, level, group).max())
     X_out, edges, stats = [], [], []
     for nb in neighbors:
-        dst_ids, dst_Y, dst_Yp = side(nb)
-        pp = [(a, b) for a in range(len(src_ids)) for b in range(len(dst_ids))]
+        dst = side(nb)
+        pp = [(a, b) for a in range(len(src[0])) for b in range(len(dst[0]))]
         if len(pp) > cfg.interlatent_pairs:
             sel = rng.choice(len(pp), cfg.interlatent_pairs, replace=False)
             pp = [pp[k] for k in np.sort(sel)]
-        # one match call over the sampled pairs (shapes indexed locally)
-        local = sorted({int(src_ids[a]) for a, _ in pp} | {int(dst_ids[b]) for _, b in pp})
-        loc = {s: k for k, s in enumerate(local)}
-        data = [shape_data(s) for s in local]
-        pairs = np.array([[loc[int(src_ids[a])], loc[int(dst_ids[b])]] for a, b in pp])
         t1 = time.perf_counter()
-        matches = match_samples([d[2] for d in data], pairs)
+        fwd, bwd = _edge_problems(groups, pp, src, dst)
         t_match = time.perf_counter() - t1
-        fwd: tuple[list, list, list] = ([], [], [])
-        bwd: tuple[list, list, list] = ([], [], [])
-        for (a, b), (li, lj), img in zip(pp, pairs, matches, strict=True):
-            bi, smp_i, _ = data[li]
-            bj, _, _ = data[lj]
-            img = np.asarray(img)
-            keep = img >= 0  # unreliable matches are left out in both directions
-            if not keep.any():
-                continue
-            src_pts, dst_pts = np.asarray(smp_i)[keep], img[keep]
-            C, D = point_correspondences(bi, bj, src_pts, dst_pts)
-            fwd[0].append(dst_Yp[b])       # (K, L_nb)
-            fwd[1].append(src_Y[a] @ C)     # (L_member, m)
-            fwd[2].append(D)
-            C, D = point_correspondences(bj, bi, dst_pts, src_pts)
-            bwd[0].append(src_Yp[a])
-            bwd[1].append(dst_Y[b] @ C)
-            bwd[2].append(D)
         for edge, (A, B, Dm) in (((member, nb), fwd), ((nb, member), bwd)):
-            B, Dm = pad_columns(B), pad_columns(Dm)
-            X, res = solve(A, B, Dm)
+            X, res = _solve_edge(A, B, Dm, Lmax)
             X_out.append(X)
             edges.append(edge)
             stats.append({"edge": list(edge), "objective": res.objective,
@@ -272,7 +286,7 @@ def keep_member_spaces(
     At an upper level the "shapes" are latent spaces of whole groups.  A latent function
     present in one group only has no off-diagonal data in (7), so the trace norm shrinks
     it and (9) drops it: the maps *within* that group would then lose it when composed
-    through the top (measured: 0.83 -> 0.79 of points within 0.10 on generated chairs).
+    through the top, and their accuracy would drop.
     Such a function is still a latent function of the collection, present on that group's
     shapes only (the partial-similarity case of the paper), so every direction of member
     k's space that ``Ybar_k`` maps with gain below ``weak`` gets a latent row of its own,
@@ -319,11 +333,10 @@ def solve_latent_group(
     """Single-level algorithm on the latent spaces of an upper-level group: (7) with the
     inter-latent maps as correspondences (C = I, D = Xbar_kl^init), then (8).
     Writes ``levels/<level>/<group>`` (``Y``: ``Ybar_{k,G}``)."""
-    store = RunStore(store_path, mode="r+")
     node = level_path(level, group)
-    done = store.finished(node)
-    if done is not None:
-        return {"status": "skipped", "node": node, **done.get("summary", {})}
+    store, skipped = open_task(store_path, node)
+    if skipped is not None:
+        return skipped
     t0 = time.perf_counter()
     cfg = Config(**config)
     h = store.meta["hierarchy"]

@@ -21,8 +21,8 @@ Trace tie-break
     nuclear norm (``tr X <= ||X||_*``), so the problem stays convex and bounded for
     ``eps < 1``; it selects the consistent solution, whose network matrix is PSD when the
     latent rows are orthonormal (then ``tr X = ||X||_*``); and it also offsets part of the
-    nuclear norm's shrinkage.  Measured with CVXPY on planted networks: N = 2 and networks
-    with two-shape latent functions go from 5-96 % map error (eps = 0) to 1e-8 (eps = 0.1);
+    nuclear norm's shrinkage.  On planted networks with two-shape latent functions (and at
+    N = 2) eps = 0.1 recovers the maps to solver precision where eps = 0 does not;
     eps = 0.01 is too weak to pin the face down within the solvers' tolerance.
     ``trace_weight=0`` gives the paper's (7) exactly.
 
@@ -30,8 +30,8 @@ Three solvers share one entry point, :func:`recover_maps`, one module each:
 
 ``"admm"`` (default, :mod:`.admm`)
     A two-block ADMM on the splitting ``X = Z``, ``E_p = X_p C_p - D_p``, with a
-    warm-started truncated SVD (:mod:`.svt`); about 35-45 iterations and 2.5 s at the
-    paper's size (N = K = 30, one core).
+    warm-started truncated SVD (:mod:`.svt`); about 35-45 iterations at the paper's size
+    (N = K = 30; timings in benchmarks/README.md, "Low-rank recovery").
 ``"sdp"`` (:mod:`.sdp`)
     The paper's solver (Supplemental section 1): ADMM on the dual of the SDP form of (7)
     (Wen, Goldfarb, Yin 2010), a full 2M x 2M eigendecomposition per iteration.  Slow;
@@ -110,9 +110,9 @@ def recover_maps(
         Solver (see the module docstring).
     tol : float, optional
         Relative tolerance of the stopping rule.  admm (default 1e-4): Boyd et al. 2011
-        section 3.3.1 with ``eps_abs = atol`` (default ``1e-3 * tol``); measured at the
-        paper's size, 1e-4 leaves the objective 1.6e-5 above the optimum and X 1.5e-5 away
-        from the exact minimizer (35 iterations; 1e-5: 1.2e-6 and 6e-7, 45 iterations).
+        section 3.3.1 with ``eps_abs = atol`` (default ``1e-3 * tol``); at the paper's
+        size 1e-4 puts the objective and X within about 2e-5 of the exact minimizer, and
+        1e-5 gains about one digit for some 30 % more iterations.
         sdp (default 1e-5): relative dual infeasibility and relative duality gap; cvxpy
         (default 1e-9): the interior-point gap/feasibility tolerances.
     max_iter : int, optional

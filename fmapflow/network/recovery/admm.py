@@ -6,8 +6,9 @@ E-update a column-wise group soft-threshold and the Z-update a singular value th
 computed with a warm-started truncated SVD (one block subspace-iteration pass per
 iteration, growing the rank when needed; :mod:`.svt`).  The data constraints are
 equilibrated (per-column penalties), with over-relaxation and residual balancing of rho;
-stopping on Boyd's primal/dual residual tests.  About 35-45 iterations and 2.5 s at the
-paper's size (N = K = 30, one core).  The iteration is :func:`_solve_admm`.
+stopping on Boyd's primal/dual residual tests.  About 35-45 iterations at the paper's size
+(N = K = 30; timings in benchmarks/README.md, "Low-rank recovery").  The iteration is
+:func:`_solve_admm`.
 """
 
 from __future__ import annotations

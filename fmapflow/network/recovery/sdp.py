@@ -2,8 +2,8 @@
 
 The alternating direction augmented Lagrangian method of Wen, Goldfarb, Yin 2010 on the
 dual of the SDP form of (7), with a full eigendecomposition of the 2M x 2M matrix per
-iteration.  Slow (about 35 iterations of 3 s at the paper's size); the paper-faithful
-baseline.  The derivation is in :func:`_solve_sdp`.
+iteration.  Slow (seconds per iteration at the paper's size; benchmarks/README.md,
+"Low-rank recovery"); the paper-faithful baseline.  The derivation is in :func:`_solve_sdp`.
 """
 
 from __future__ import annotations
@@ -68,8 +68,8 @@ def _solve_sdp(
     * ``mu <- min(mu_factor * mu, mu_max)`` (paper: mu0 = 0.1, factor 1.1, no cap).  The
       cap is ours: 1/mu is the step of the multiplier Xbar, and with mu growing without
       bound the steps form a convergent geometric series and Xbar freezes before the
-      optimum (measured on a small instance: objective 1.8e-5 above the optimum and
-      2.4 % error in X after 500 iterations, against 3e-10 and 3e-6 with mu_max = 1).
+      optimum (with ``mu_max = 1`` X converges where without the cap it stalls
+      percent-level off).
       The supplemental calls mu "decaying" while its rule grows it; we follow the rule.
 
     Stopping: relative dual infeasibility ``||S - G(Z)|| / (1 + ||G(Z)||)`` and relative
