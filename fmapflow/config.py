@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, fields
 
 from .errors import InputError
 from .maps.registry import matcher_names
+from .network.latent import MU, SIGMA_CUT
 
 __all__ = ["Config", "LATENT_GRAPHS"]
 
@@ -80,8 +81,8 @@ class Config:
     basis_points: int | None = 2000
     group_size: int = 30
     interlatent_pairs: int = 60
-    mu: float = 100.0
-    sigma_cut: float = 0.1
+    mu: float = MU
+    sigma_cut: float = SIGMA_CUT
     levels: int | None = None
     matcher: str = "auto"
     pair_knn: int = 0

@@ -30,7 +30,7 @@ def run_main_demo(
     count: int = 120,
     workers: int | None = None,
     seed: int = 0,
-    group_size: int = 30,
+    group_size: int = Config.group_size,
     eval_pairs: int = 60,
 ) -> dict[str, Any]:
     """Generate ``count`` chairs, compute their consistent map network, score it.

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import Config
 from ..evaluation.metrics import kim_curve
 from ..evaluation.plots import plot_kim_curves
 from ..geometry import Basis, Shape, compute_basis, load_collection, sample_vertices
@@ -42,7 +43,8 @@ class ShapeData:
 
 
 def prepare_shapes(
-    shapes: list[Shape], *, basis_size: int = 30, samples: int = 60, seed: int = 0
+    shapes: list[Shape], *, basis_size: int = Config.basis_size,
+    samples: int = Config.samples, seed: int = 0
 ) -> list[ShapeData]:
     """Compute the basis (paper 2.1) and the farthest-point samples of every shape."""
     out = []
@@ -129,8 +131,8 @@ def run_demo(
     count: int = 20,
     seed: int = 0,
     outlier_fraction: float = 0.2,
-    basis_size: int = 30,
-    samples: int = 60,
+    basis_size: int = Config.basis_size,
+    samples: int = Config.samples,
     eval_pairs: int = 60,
     eval_vertices: int = 400,
 ) -> dict:

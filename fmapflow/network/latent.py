@@ -71,6 +71,8 @@ from .linalg import pcg
 from .pinv import _frames, pinv_differential
 
 __all__ = [
+    "MU",
+    "SIGMA_CUT",
     "LatentResult",
     "extract_latent",
     "latent_maps",
@@ -81,6 +83,11 @@ __all__ = [
 ]
 
 log = logging.getLogger("fmapflow.network")
+
+#: The paper's defaults: weight of the soft row-orthogonality term of (8), and the
+#: relative singular-value cut of (9).
+MU = 100.0
+SIGMA_CUT = 0.1
 
 _TINY = 1e-300
 
@@ -191,7 +198,7 @@ def _offdiag(G: np.ndarray) -> np.ndarray:
 
 
 def latent_objective(
-    X: np.ndarray, Y: np.ndarray, Y_pinv: np.ndarray, *, mu: float = 100.0
+    X: np.ndarray, Y: np.ndarray, Y_pinv: np.ndarray, *, mu: float = MU
 ) -> tuple[float, float]:
     """The two terms of (8): ``sum_ij ||X_ij - Y_j^+ Y_i||^2`` and the orthogonality penalty.
 
@@ -267,7 +274,7 @@ def _top_singular(
 
 
 def initial_latent(
-    X: np.ndarray, basis_sizes, *, sigma_cut: float = 0.1
+    X: np.ndarray, basis_sizes, *, sigma_cut: float = SIGMA_CUT
 ) -> tuple[np.ndarray, np.ndarray]:
     """Initialization (9): ``(Y_1 ... Y_N) = Sigma^(1/2) V^T`` from the SVD of X*.
 
@@ -485,8 +492,8 @@ def extract_latent(
     X: np.ndarray,
     basis_sizes,
     *,
-    sigma_cut: float = 0.1,
-    mu: float = 100.0,
+    sigma_cut: float = SIGMA_CUT,
+    mu: float = MU,
     gamma: float = 1e-4,
     max_iter: int = 50,
     tol: float = 1e-4,

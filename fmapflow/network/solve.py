@@ -16,7 +16,7 @@ import numpy as np
 
 from ..log import get_logger
 from .data import PairCorrespondences
-from .latent import LatentResult, extract_latent
+from .latent import MU, SIGMA_CUT, LatentResult, extract_latent
 from .mapnet import MapNetwork
 from .recovery import RecoveryResult, recover_maps
 
@@ -58,8 +58,8 @@ def solve_single_level(
     lam: float | None = None,
     method: str = "admm",
     tol: float | None = None,
-    sigma_cut: float = 0.1,
-    mu: float = 100.0,
+    sigma_cut: float = SIGMA_CUT,
+    mu: float = MU,
     extraction_tol: float | None = None,
 ) -> SingleLevelResult:
     """Low-rank recovery (7) of the network matrix, then its latent bases (8)-(9).
@@ -115,8 +115,8 @@ def solve_network(
     *,
     lam: float | None = None,
     method: str = "admm",
-    sigma_cut: float = 0.1,
-    mu: float = 100.0,
+    sigma_cut: float = SIGMA_CUT,
+    mu: float = MU,
     shape_ids: Sequence[str] | None = None,
 ) -> tuple[MapNetwork, dict]:
     """Turn noisy functional correspondences into a cycle-consistent map network.
