@@ -24,12 +24,12 @@ from fmapflow.geometry import compute_basis, load_shape, sample_vertices, shape_
 from fmapflow.maps.correspondence import least_squares_map
 from fmapflow.maps.initial import (
     MatchData,
-    choose_matcher,
     functional_pair_correspondences,
     match_samples,
     prepare_matching,
 )
 from fmapflow.maps.pointmap import fmap_to_pointmap
+from fmapflow.maps.probe import choose_matcher
 from fmapflow.network import MapNetwork, PairCorrespondences, extract_latent, recover_maps
 from fmapflow.synth.chairs import LABEL, generate_shape, true_correspondence
 

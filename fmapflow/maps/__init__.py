@@ -11,15 +11,15 @@ from .correspondence import (
 )
 from .functional import part_correspondences, point_correspondences
 from .initial import (
-    choose_matcher,
+    dense_maps,
     functional_pair_correspondences,
     match_samples,
     prepare_matching,
 )
 from .matcher import MatchData, Matcher, Requirements
 from .pointmap import fmap_to_pointmap, pointmap_to_fmap
+from .probe import AUTO, ProbePolicy, choose_matcher, probe_matchers
 from .registry import (
-    AUTO,
     MATCHERS,
     MatcherPolicy,
     TopologyPolicy,
@@ -52,13 +52,16 @@ __all__ = [
     "MatchData",
     "Matcher",
     "MatcherPolicy",
+    "ProbePolicy",
     "Requirements",
     "TopologyPolicy",
     "get_matcher",
     "matcher_names",
     "register_matcher",
     "choose_matcher",
+    "dense_maps",
     "functional_pair_correspondences",
     "match_samples",
     "prepare_matching",
+    "probe_matchers",
 ]

@@ -2,13 +2,13 @@
 
 The production pipeline turns raw shapes into the network's input in three steps:
 
-1. :func:`choose_matcher` picks one registered matcher for the collection
-   (:mod:`fmapflow.maps.registry`; ``matcher="auto"`` is the policy
-   :data:`fmapflow.maps.registry.AUTO`): ``"spectral"`` (intrinsic, for organic
-   near-isometric shapes) when every shape is a single-component manifold mesh,
-   ``"rigid"`` (similarity alignment, for man-made shapes and polygon soups) otherwise;
-   ``"upright"`` (support surfaces aligned, heights warped) is chosen by the user for
-   upright collections of furniture whose parts' proportions differ;
+1. :func:`fmapflow.maps.probe.choose_matcher` picks one registered matcher
+   (:mod:`fmapflow.maps.registry`) for the collection: ``matcher="auto"`` is the policy
+   :data:`fmapflow.maps.probe.AUTO`, which scores every applicable matcher on a probe of
+   the collection -- ``"rigid"`` (similarity alignment, man-made shapes and polygon
+   soups), ``"upright"`` (support surfaces aligned, heights warped: upright furniture
+   whose parts' proportions differ), ``"spectral"`` (intrinsic, organic near-isometric
+   single-component manifolds);
 2. :func:`prepare_matching` computes the per-shape data once per shape
    (:class:`~fmapflow.maps.matcher.MatchData`, picklable, so it can be computed by workers
    and cached);
@@ -42,33 +42,17 @@ from ..geometry.mesh import Shape
 from ..log import get_logger
 from .functional import point_correspondences
 from .matcher import MatchData, check_data_pairs, check_samples
-from .registry import AUTO, get_matcher, shape_facts
+from .registry import get_matcher
 
 __all__ = [
     "MatchData",
-    "choose_matcher",
+    "dense_maps",
     "prepare_matching",
     "match_samples",
     "functional_pair_correspondences",
 ]
 
 log = get_logger("fmapflow.maps.initial")
-
-
-def choose_matcher(shapes: Sequence[Shape]) -> str:
-    """The matcher for a collection, by the ``auto`` policy (:data:`~.registry.AUTO`).
-
-    ``"spectral"`` when every shape is a single-component manifold mesh (organic,
-    near-isometric shapes: the intrinsic matcher applies); ``"rigid"`` as soon as one shape
-    is a polygon soup, an assembly of parts or non-manifold (man-made shapes).  The reason
-    is logged at INFO.
-
-    Raises
-    ------
-    InputError
-        If ``shapes`` is empty.
-    """
-    return AUTO.choose([shape_facts(s) for s in shapes])
 
 
 def prepare_matching(
@@ -199,6 +183,47 @@ def match_samples(
         "primary correspondences kept (round trip %s)", P, matcher.name, c, dt, 1e3 * dt / P,
         100 * kept, round_trip)
     return (out, dist) if return_round_trip else out
+
+
+def dense_maps(
+    data: Sequence[MatchData],
+    pairs,
+    *,
+    vertices: Sequence[np.ndarray] | None = None,
+    **options,
+) -> list[np.ndarray]:
+    """The matcher's dense point map of every ordered pair (no network).
+
+    Parameters
+    ----------
+    data : sequence of MatchData
+        Per-shape data, all of one matcher (:func:`prepare_matching`).
+    pairs : array_like of int, shape (P, 2)
+        Row ``(i, j)``: source ``data[i]`` -> target ``data[j]``.
+    vertices : sequence of P arrays of int, optional
+        Source vertices (cleaned-mesh indices) to map per pair (default: all of them).
+    **options
+        Matcher options (as for :func:`match_samples`).
+
+    Returns
+    -------
+    list of ndarray of int64
+        Per pair, the target vertex of each source vertex; -1 where the pair has no map.
+    """
+    data, pairs = check_data_pairs(data, pairs)
+    if vertices is None:
+        vertices = [np.arange(data[i].n_vertices) for i in pairs[:, 0]]
+    vertices = [np.asarray(v, dtype=np.int64).ravel() for v in vertices]
+    if len(vertices) != len(pairs):
+        raise InputError(f"{len(vertices)} vertex lists for {len(pairs)} pairs")
+    for p, (i, v) in enumerate(zip(pairs[:, 0], vertices, strict=True)):
+        if v.size and (v.min() < 0 or v.max() >= data[i].n_vertices):
+            raise InputError(f"pair {p}: source vertex ids must be in "
+                             f"0..{data[i].n_vertices - 1} (shape {data[i].shape_id})")
+    if len(pairs) == 0:
+        return []
+    matcher = get_matcher(data[0].matcher)
+    return matcher.dense_maps(data, pairs, vertices, options=options)
 
 
 # --------------------------------------------------------------------------------------

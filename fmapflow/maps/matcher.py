@@ -120,6 +120,13 @@ class Matcher(ABC):
         distance, NaN = not computed), both ``(P, n_candidates * m)``, for ``pairs``
         (checked, ``(P, 2)``); candidate k fills columns ``k * m:(k + 1) * m``."""
 
+    @abstractmethod
+    def dense_maps(self, data: Sequence[MatchData], pairs: np.ndarray,
+                   vertices: Sequence[np.ndarray], *, options: dict) -> list[np.ndarray]:
+        """The matcher's dense point map of each pair (checked, ``(P, 2)``): the target
+        vertex (cleaned mesh) of every source vertex in ``vertices[p]``; -1 where the
+        pair has no map (e.g. no valid alignment)."""
+
     def to_arrays(self, payloads: Sequence[Any]) -> dict[str, np.ndarray]:
         """Numeric arrays (names without :attr:`stored_prefix`) of several shapes' data."""
         raise NotImplementedError(f"matcher {self.name!r} stores no per-shape data")

@@ -16,6 +16,7 @@ from .matcher import MatchData, Matcher, with_reverse
 from .rigid import (
     RigidShape,
     align_pairs,
+    nearest_vertices,
     pair_correspondences,
     rigid_shape,
     rigid_shape_from_arrays,
@@ -76,6 +77,24 @@ class RigidMatcher(Matcher):
                         dist[p, cols] = d
                         img = np.where(d <= round_trip, img, -1)
                 out[p, cols] = img
+
+    def dense_maps(self, data, pairs, vertices, *, options) -> list[np.ndarray]:
+        options = dict(options)
+        max_distance = options.pop("max_distance", None)
+        options.pop("k", None)
+        shapes = [d.payload for d in data]
+        al = align_pairs(shapes, pairs, k=1, **options)
+        out = []
+        for p, (i, j) in enumerate(map(tuple, pairs.tolist())):
+            src, dst = shapes[i], shapes[j]
+            v = np.asarray(vertices[p], dtype=np.int64)
+            if not al.valid[p, 0]:
+                out.append(np.full(v.size, -1, dtype=np.int64))
+                continue
+            x = src.denormalize(src.vertex_tree.data[v])
+            y = dst.normalize(al.alignment(p, 0).apply(x))
+            out.append(nearest_vertices(dst, y, max_distance=max_distance))
+        return out
 
     def to_arrays(self, payloads: Sequence[RigidShape]) -> dict[str, np.ndarray]:
         return rigid_shapes_to_arrays(list(payloads))

@@ -46,6 +46,18 @@ class SpectralMatcher(Matcher):
             basis = compute_basis(shape, k=k_need, method="cotan", seed=seed)
         return sm.precompute_shape(shape, basis, seed=seed, **options)
 
+    def dense_maps(self, data, pairs, vertices, *, options) -> list[np.ndarray]:
+        options = dict(options)
+        options.pop("n_candidates", None)
+        out = []
+        for p, (i, j) in enumerate(map(tuple, pairs.tolist())):
+            src, dst = data[i].payload, data[j].payload
+            match = sm.match_pair(src, dst, n_candidates=1, **options)[0]
+            out.append(np.asarray(sm.map_vertices(match, src, dst,
+                                                  np.asarray(vertices[p], dtype=np.int64)),
+                                  dtype=np.int64))
+        return out
+
     def match(self, data: Sequence[MatchData], pairs, out, dist, *, n_candidates,
               round_trip, options) -> None:
         options = dict(options)

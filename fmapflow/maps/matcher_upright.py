@@ -55,6 +55,25 @@ class UprightMatcher(RigidMatcher):
                     img = np.where(d <= round_trip, img, -1)
                 out[p, cols] = img
 
+    def dense_maps(self, data, pairs, vertices, *, options) -> list[np.ndarray]:
+        options = dict(options)
+        max_distance = options.pop("max_distance", None)
+        options.pop("k", None)
+        shapes = [d.payload for d in data]
+        try:
+            found = align_upright_pairs(shapes, pairs, k=1, **options)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        out = []
+        for p, (i, j) in enumerate(map(tuple, pairs.tolist())):
+            v = np.asarray(vertices[p], dtype=np.int64)
+            if not found[p]:
+                out.append(np.full(v.size, -1, dtype=np.int64))
+                continue
+            y = found[p][0].apply(shapes[i].vertex_tree.data[v])
+            out.append(nearest_vertices(shapes[j], y, max_distance=max_distance))
+        return out
+
     def from_arrays(self, arrays, index, shape, samples) -> RigidShape | None:
         if "normals" not in arrays:  # stores of versions before the upright matcher
             return None

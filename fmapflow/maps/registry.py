@@ -1,4 +1,4 @@
-"""The matchers by name, and the policy that picks one for ``matcher="auto"``.
+"""The matchers by name, and the interface of the policies that pick one for ``"auto"``.
 
 Adding a matcher: write its module (a :class:`~fmapflow.maps.matcher.Matcher` subclass)
 and add one line to :data:`MATCHERS`.  ``Config.matcher``, the CLI's ``--matcher`` choices
@@ -20,7 +20,6 @@ from .matcher_spectral import SpectralMatcher
 from .matcher_upright import UprightMatcher
 
 __all__ = [
-    "AUTO",
     "MATCHERS",
     "MatcherPolicy",
     "ShapeFacts",
@@ -28,7 +27,6 @@ __all__ = [
     "get_matcher",
     "matcher_names",
     "register_matcher",
-    "resolve_matcher",
     "shape_facts",
 ]
 
@@ -102,11 +100,16 @@ def shape_facts(shape: Shape) -> ShapeFacts:
 
 
 class MatcherPolicy(ABC):
-    """How ``matcher="auto"`` picks a registered matcher for a collection."""
+    """How ``matcher="auto"`` picks a registered matcher for a collection
+    (:data:`fmapflow.maps.probe.AUTO` is the default policy)."""
+
+    #: Shapes of the collection the policy wants loaded (0: it decides from facts only).
+    n_shapes: int = 0
 
     @abstractmethod
-    def choose(self, facts: Sequence[ShapeFacts]) -> str:
-        """The name of the matcher for shapes described by ``facts`` (non-empty)."""
+    def choose(self, facts: Sequence[ShapeFacts], shapes: Sequence[Shape] | None = None) -> str:
+        """The name of the matcher for shapes described by ``facts`` (non-empty), given
+        up to :attr:`n_shapes` of them loaded."""
 
 
 class TopologyPolicy(MatcherPolicy):
@@ -126,7 +129,7 @@ class TopologyPolicy(MatcherPolicy):
     def __init__(self, preference: Sequence[str] = ("spectral", "rigid")):
         self.preference = tuple(preference)
 
-    def choose(self, facts: Sequence[ShapeFacts]) -> str:
+    def choose(self, facts: Sequence[ShapeFacts], shapes: Sequence[Shape] | None = None) -> str:
         facts = list(facts)
         if not facts:
             raise InputError("choose_matcher: no shapes given")
@@ -146,14 +149,3 @@ class TopologyPolicy(MatcherPolicy):
                 log.info("matcher: %s", name)
             return name
         raise InputError(f"no matcher of {self.preference} applies to these shapes")
-
-
-#: The policy of ``matcher="auto"``.
-AUTO: MatcherPolicy = TopologyPolicy()
-
-
-def resolve_matcher(name: str, facts: Sequence[ShapeFacts]) -> str:
-    """``name`` checked against the registry, or the :data:`AUTO` choice for ``"auto"``."""
-    if name == "auto":
-        return AUTO.choose(facts)
-    return get_matcher(name).name

@@ -24,7 +24,8 @@ from ..maps.correspondence import read_point_correspondences
 from ..maps.functional import point_correspondences
 from ..maps.initial import match_samples, prepare_matching
 from ..maps.matcher import Matcher
-from ..maps.registry import get_matcher
+from ..maps.probe import AUTO
+from ..maps.registry import ShapeFacts, get_matcher
 from ..network.data import PairCorrespondences
 from ..network.grouping import latent_graph
 from ..network.solve import solve_single_level
@@ -32,7 +33,8 @@ from .allocator import worker_task
 from .schema import LEVEL1, level_path
 from .store import RunStore, open_task
 
-__all__ = ["EXTRACTION_TOL", "LEVEL1_TOL", "scan_batch", "solve_shape_group", "worker_name"]
+__all__ = ["EXTRACTION_TOL", "LEVEL1_TOL", "probe_task", "scan_batch", "solve_shape_group",
+           "worker_name"]
 
 log = get_logger("fmapflow.workflow.tasks")
 
@@ -83,6 +85,37 @@ def scan_batch(items: list[tuple[str, str]], config: dict) -> list[dict[str, Any
         except Exception as exc:  # a shape must never take the batch down with it
             out.append({"id": sid, "ok": False, "error": f"{type(exc).__name__}: {exc}"})
     return out
+
+
+# -- the matcher probe (matcher="auto") --------------------------------------------------
+@worker_task
+def probe_task(items: list[tuple[str, str]], manifold: list[bool], config: dict) -> dict:
+    """Choose the run's matcher by the ``auto`` policy (:data:`fmapflow.maps.probe.AUTO`).
+
+    Parameters
+    ----------
+    items : list of (id, path)
+        The probe's shapes (spread over the collection by D2).
+    manifold : list of bool
+        For every shape of the collection: single-component manifold mesh (the scan's).
+    config : dict
+
+    Returns
+    -------
+    dict
+        ``{"matcher", "probe": scores and choice (or None), "seconds"}``.
+    """
+    t0 = time.perf_counter()
+    shapes = []
+    for sid, path in items:
+        try:
+            shapes.append(load_shape(path, shape_id=sid))
+        except (ShapeError, FmapflowError) as exc:  # the scan kept it; a probe can skip it
+            log.warning("matcher probe: skipping %s (%s)", sid, exc)
+    facts = [ShapeFacts(id=str(k), manifold=bool(m)) for k, m in enumerate(manifold)]
+    name = AUTO.choose(facts, shapes)
+    probe = getattr(AUTO, "last", None)
+    return {"matcher": name, "probe": probe, "seconds": time.perf_counter() - t0}
 
 
 # -- bases and samples --------------------------------------------------------------------
@@ -355,4 +388,4 @@ def solve_shape_group(
          **_representative_arrays(m, reps, match_data, cfg, matcher)},
         {"summary": summary},
     )
-    return {"status": "computed", "node": node, **summary}
+    return {"status": "computed", "node": node, "redone": store.redo_reason, **summary}

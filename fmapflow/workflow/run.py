@@ -16,7 +16,9 @@ verified, so rerunning the same command resumes a crashed or killed run.
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
 import os
+import sys
 import time
 import uuid
 from collections.abc import Iterator
@@ -32,10 +34,13 @@ from ..errors import FmapflowError, InputError
 from ..geometry.mesh import find_shape_files
 from ..log import get_logger, quiet_dask
 from ..maps.correspondence import read_point_correspondences
-from ..maps.registry import ShapeFacts, resolve_matcher
+from ..maps.probe import AUTO, resolve_matcher, spread_indices
+from ..maps.registry import ShapeFacts
 from ..network.grouping import levels_for
 from ..network.hierarchy import Hierarchy, plan_hierarchy
 from . import tasks
+from .access import task_nodes
+from .lock import store_lock
 from .schema import SHAPES, level_path, network_path
 from .store import RunStore
 from .stored import COMPOSE_BATCH
@@ -46,6 +51,31 @@ log = get_logger("fmapflow.workflow.run")
 
 SCAN_BATCH = 32  # shapes per scan task (~0.1 s each: tasks of a few seconds)
 RETRIES = 2  # transient failures (a worker lost mid-task is rescheduled anyway)
+
+
+def _main_script() -> str | None:
+    """The file of the main module when Python runs a script (``python script.py``)."""
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if path and getattr(main, "__spec__", None) is None and path.endswith(".py"):
+        return path
+    return None
+
+
+def _refuse_worker_reimport() -> None:
+    """Fail at once inside a worker process that is still importing the user's script.
+
+    A spawned process re-imports the main module before it runs; Python refuses to start
+    processes until that is over (the flag tested is the one multiprocessing checks), so
+    a LocalCluster could not start here anyway: say why instead of Dask's tracebacks,
+    before anything touches the store.
+    """
+    if getattr(multiprocessing.current_process(), "_inheriting", False):
+        script = getattr(sys.modules.get("__mp_main__"), "__file__", None) or "the script"
+        raise FmapflowError(
+            f"{script} calls run_collection (or connect) at module level, so every Dask "
+            "worker process re-runs it when it starts: put the call under "
+            '`if __name__ == "__main__":`')
 
 
 @contextlib.contextmanager
@@ -111,7 +141,18 @@ def connect(
         kwargs["scheduler_kwargs"] = {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
     if memory_limit:
         kwargs["memory_limit"] = memory_limit
-    with LocalCluster(**kwargs) as cluster, Client(cluster) as client:
+    _refuse_worker_reimport()
+    try:
+        cluster = LocalCluster(**kwargs)
+    except RuntimeError as exc:  # "Nanny failed to start": a worker died starting up
+        script = _main_script()
+        raise FmapflowError(
+            f"the LocalCluster workers could not start ({exc})"
+            + (f"; if {script} calls run_collection or connect at module level, put the "
+               'call under `if __name__ == "__main__":` (each worker imports the script '
+               "again)" if script else "")
+        ) from exc
+    with cluster, Client(cluster) as client:
         log.info("LocalCluster with %d workers x 1 thread at %s; dashboard %s", n,
                  cluster.scheduler_address, client.dashboard_link)
         yield client
@@ -145,11 +186,25 @@ class _Progress:
                          self.done[stage] - self.skipped[stage], self.skipped[stage])
 
 
-def _resolve(cfg: Config, ids: list[str], manifold: list[bool]) -> Config:
-    """The configuration with ``levels`` and ``matcher`` chosen (stored as "resolved")."""
+def _resolve(client, store: RunStore, cfg: Config, d2: np.ndarray,
+             manifold: list[bool]) -> Config:
+    """The configuration with ``levels`` and ``matcher`` chosen (stored as "resolved");
+    ``matcher="auto"`` runs the probe (:class:`fmapflow.maps.probe.ProbePolicy`) as a
+    task and keeps its scores in the store (``matcher_probe``)."""
+    ids = store.meta["shapes"]["ids"]
     levels = cfg.levels or levels_for(len(ids), group_size=cfg.group_size)
-    facts = [ShapeFacts(id=i, manifold=m) for i, m in zip(ids, manifold, strict=True)]
-    return replace(cfg, levels=levels, matcher=resolve_matcher(cfg.matcher, facts))
+    if cfg.matcher != "auto" or not AUTO.n_shapes:
+        facts = [ShapeFacts(id=i, manifold=m) for i, m in zip(ids, manifold, strict=True)]
+        return replace(cfg, levels=levels, matcher=resolve_matcher(cfg.matcher, facts))
+    paths = store.meta["shapes"]["paths"]
+    pick = spread_indices(d2, AUTO.n_shapes, seed=cfg.seed)
+    fut = client.submit(tasks.probe_task, [(ids[k], paths[k]) for k in pick], manifold,
+                        asdict(cfg), pure=False, key=f"probe-{uuid.uuid4().hex[:8]}")
+    res = fut.result()
+    store.set_meta(matcher_probe={"matcher": res["matcher"], "seconds": res["seconds"],
+                                  **(res["probe"] or {})})
+    log.info("matcher probe: %s in %.1f s", res["matcher"], res["seconds"])
+    return replace(cfg, levels=levels, matcher=res["matcher"])
 
 
 def _scan(client, store: RunStore, ids: list[str], paths: list[str], cfg: Config) -> None:
@@ -192,7 +247,7 @@ def _plan(client, store: RunStore, cfg: Config) -> tuple[Config, Hierarchy]:
         return Config(**store.meta["resolved"]), Hierarchy.from_json(store.meta["hierarchy"])
     d2 = store.root["shapes/d2"][...]
     manifold = [bool(x) for x in store.root["shapes/manifold"][...]]
-    rcfg = _resolve(cfg, store.meta["shapes"]["ids"], manifold)
+    rcfg = _resolve(client, store, cfg, d2, manifold)
     fut = client.submit(
         plan_hierarchy, d2, levels=rcfg.levels, group_size=rcfg.group_size,
         knn=rcfg.grouping_knn, latent=rcfg.latent_graph, latent_knn=rcfg.latent_knn,
@@ -224,6 +279,7 @@ def run_collection(
     scheduler: str | None = None,
     scheduler_file: str | None = None,
     overwrite: bool = False,
+    wait: bool = False,
 ) -> dict[str, Any]:
     """Compute the consistent map network of a collection into a store (resumable).
 
@@ -241,12 +297,49 @@ def run_collection(
         ``scheduler_file``.
     overwrite : bool
         Delete an existing store and start again.
+    wait : bool
+        When another run holds the store's lock (``STORE/.fmapflow.lock``, see
+        :mod:`fmapflow.workflow.lock`), wait for it to finish instead of raising.
 
     Returns
     -------
     dict
-        Summary: counts of computed and skipped tasks per stage, failures, timings.
+        Summary: counts of computed and skipped tasks per stage, failures, timings;
+        ``redone``: the nodes that had a completion marker but failed verification and
+        were computed again, with the reason (``[{"node": ..., "reason": ...}]``).
+
+    Raises
+    ------
+    InputError
+        Bad input or options; the store path is a file; another live run holds the
+        store (without ``wait``; the message names its pid, host and command).
+
+    Notes
+    -----
+    The embedded ``LocalCluster`` starts its workers as new Python processes ("spawn"),
+    and each of them imports the main module again.  A script must therefore call
+    ``run_collection`` (and :func:`connect`) only under ``if __name__ == "__main__":``::
+
+        import fmapflow
+
+        if __name__ == "__main__":
+            fmapflow.run_collection("shapes/", "out/run.zarr")
+
+    Called at module level instead, every worker re-runs the script when it starts
+    (everything above the call too) and reaches the call again while still starting up.
+    Plain Dask then fails with pages of tracebacks from both processes: the worker's
+    ``RuntimeError: An attempt has been made to start a new process before the current
+    process has finished its bootstrapping phase`` and the script's ``RuntimeError:
+    Nanny failed to start.``  fmapflow stops the worker's call before it touches the store
+    (``FmapflowError: script.py calls run_collection (or connect) at module level, so every
+    Dask worker process re-runs it when it starts: put the call under if __name__ ==
+    "__main__":``) and the script fails with ``FmapflowError: the LocalCluster workers
+    could not start (Nanny failed to start.); if script.py calls run_collection or connect
+    at module level, put the call under if __name__ == "__main__": ...``.  The command
+    line (``fmapflow run``) and notebooks are not affected, and neither is a run on an
+    existing cluster (``client``, ``scheduler``).
     """
+    _refuse_worker_reimport()
     cfg = config or Config()  # Config checks its own fields (matcher, latent graph)
     if cfg.correspondences:
         path = Path(cfg.correspondences).resolve()
@@ -256,12 +349,14 @@ def run_collection(
     if not found:
         raise InputError(f"{input}: no shape files found")
     ids, paths = list(found), [str(Path(p).resolve()) for p in found.values()]
-    st = RunStore.create(store, config=cfg, inputs={"ids": ids, "paths": paths},
-                         overwrite=overwrite)
-    if client is None:
-        with connect(workers=workers, scheduler=scheduler, scheduler_file=scheduler_file) as c:
-            return _run(c, st, ids, paths, cfg)
-    return _run(client, st, ids, paths, cfg)
+    with store_lock(store, wait=wait):  # released on return, error and Ctrl-C
+        st = RunStore.create(store, config=cfg, inputs={"ids": ids, "paths": paths},
+                             overwrite=overwrite)
+        if client is None:
+            with connect(workers=workers, scheduler=scheduler,
+                         scheduler_file=scheduler_file) as c:
+                return _run(c, st, ids, paths, cfg)
+        return _run(client, st, ids, paths, cfg)
 
 
 def _run(client, st: RunStore, ids, paths, cfg: Config) -> dict[str, Any]:
@@ -269,6 +364,15 @@ def _run(client, st: RunStore, ids, paths, cfg: Config) -> dict[str, Any]:
     store_path = str(st.path)
     _scan(client, st, ids, paths, cfg)
     rcfg, h = _plan(client, st, cfg)
+    # nodes with a marker that fail the cheap check (file sizes) are said up front; the
+    # tasks' full check (digests) reports the others in their results
+    redone: dict[str, str] = {}
+    for nodes in task_nodes(st).values():
+        for node in nodes:
+            problem = st.check(node, verify=False)[1]
+            if problem is not None:
+                redone[node] = problem
+                log.warning("redoing %s: %s", node, problem)
     cfgd = asdict(rcfg)
     token = uuid.uuid4().hex[:8]
     stage_of: dict[str, str] = {}
@@ -319,12 +423,16 @@ def _run(client, st: RunStore, ids, paths, cfg: Config) -> dict[str, Any]:
             continue
         r = fut.result()
         results.append(r)
+        if r.get("redone") and r["node"] not in redone:
+            redone[r["node"]] = r["redone"]
+            log.warning("redid %s: %s", r["node"], r["redone"])
         if r.get("status") == "computed":
             timeline.append([stage, str(r.get("worker", "?")),
                              round(time.perf_counter() - prog.t0, 3),
                              round(float(r.get("seconds", 0.0)), 3)])
         prog.update(stage, r.get("status") == "skipped")
-    summary = _summarize(st, results, errors, stages, stage_of, time.perf_counter() - t0)
+    summary = _summarize(st, results, errors, stages, stage_of, time.perf_counter() - t0,
+                         redone=redone)
     # when each stage's last task finished (s after submission), and the task time spent
     summary["stage_finished_at"] = prog.last_done
     summary["timeline"] = timeline
@@ -348,7 +456,9 @@ def _stage_of_node(node: str) -> str:
     return f"level {node.split('/')[1]}"
 
 
-def _summarize(st, results, errors, stages, stage_of, seconds) -> dict[str, Any]:
+def _summarize(st, results, errors, stages, stage_of, seconds,
+               redone: dict[str, str] | None = None) -> dict[str, Any]:
+    computed = {r["node"] for r in results if r["status"] == "computed"}
     by_stage: dict[str, dict[str, int]] = {s: {"computed": 0, "skipped": 0} for s in stages}
     for r in results:
         stage = _stage_of_node(r["node"])
@@ -365,6 +475,9 @@ def _summarize(st, results, errors, stages, stage_of, seconds) -> dict[str, Any]
         "levels": len(st.meta["hierarchy"]["levels"]),
         "stages": by_stage,
         "set_aside": set_aside,
+        # had a marker, failed verification, computed again
+        "redone": [{"node": node, "reason": why} for node, why in (redone or {}).items()
+                   if node in computed],
         "errors": errors,
         "seconds": seconds,
         "finished": not errors,

@@ -15,13 +15,14 @@ on latent spaces) in :mod:`~fmapflow.workflow.upper`; ``compose_batch`` ((10)) i
 """
 
 from .compose import compose_batch, composed_maps
-from .level1 import scan_batch, solve_shape_group
+from .level1 import probe_task, scan_batch, solve_shape_group
 from .upper import init_tasks, interlatent_task, keep_member_spaces, solve_latent_group
 
 __all__ = [
     "compose_batch",
     "composed_maps",
     "init_tasks",
+    "probe_task",
     "interlatent_task",
     "keep_member_spaces",
     "scan_batch",
