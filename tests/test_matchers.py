@@ -50,6 +50,10 @@ class SameVertexMatcher(Matcher):
             s = data[i].samples
             out[p, : s.size] = np.where(s < data[j].payload["n"], s, -1)
 
+    def dense_maps(self, data, pairs, vertices, *, options):
+        return [np.where(v < data[j].payload["n"], v, -1) for (_, j), v in
+                zip(pairs, vertices, strict=True)]
+
 
 @pytest.fixture
 def plugin(monkeypatch):
