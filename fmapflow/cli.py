@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -17,7 +18,9 @@ from .apps.coseg_io import write_cosegmentation
 from .config import LATENT_GRAPHS, Config
 from .demos import run_demo, run_main_demo
 from .errors import FmapflowError, InputError
+from .geometry import load_shape
 from .log import configure, get_logger
+from .maps.pairwise import match_shapes
 from .maps.registry import MATCHERS
 from .network.data import load_correspondences
 from .network.solve import solve_network
@@ -39,7 +42,9 @@ Typical use:
                                           rerun the same command to resume)
   fmapflow status --store out/chairs.zarr
   fmapflow transfer --store out/chairs.zarr --source 3 --target 17 --vertices 0,10,200
-  fmapflow solve --input CORR.npz --output NET.npz   (your own correspondences)
+  fmapflow match --store out/chairs.zarr --source 3 --target 17 --vertices 0,10,200
+                                          (the run's pairwise matcher alone, no network)
+  fmapflow solve --input CORR.npz --out NET.npz   (your own correspondences)
   fmapflow explore retrieve --store out/chairs.zarr --query 3 --faces 10,11,12 --out out/q3
                                           (shape differences: retrieval, interpolation,
                                           classification; paper section 5.2)
@@ -65,8 +70,8 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     net, report = solve_network(
         corr, lam=args.lam, method=args.method, sigma_cut=args.sigma_cut, mu=args.mu
     )
-    net.save(args.output)
-    log.info("wrote %s (latent dimension %d)", args.output, net.latent_dim)
+    net.save(args.out)
+    log.info("wrote %s (latent dimension %d)", args.out, net.latent_dim)
     if args.report:
         Path(args.report).write_text(json.dumps(report, indent=2))
     return 0
@@ -104,7 +109,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     summary = run_collection(
         args.input, args.store, config=_config_from(args), workers=args.workers,
         scheduler=args.scheduler, scheduler_file=args.scheduler_file,
-        overwrite=args.overwrite,
+        overwrite=args.overwrite, wait=args.wait,
     )
     if args.summary:
         Path(args.summary).write_text(json.dumps(summary, indent=2))
@@ -124,6 +129,11 @@ def _cmd_status(args: argparse.Namespace) -> int:
     print(f"inputs   {st['inputs']} shape files, {st.get('shapes', '?')} usable")
     if "levels" in st:
         print(f"levels   {st['levels']} (groups per level: {st['groups']})")
+    probe = st.get("matcher_probe")
+    if probe:
+        scores = ", ".join(f"{s['matcher']} {s['score']:.3f}" for s in probe.get("scores", []))
+        print(f"matcher  {probe['matcher']} (auto: probe of {len(probe.get('shapes', []))} "
+              f"shapes, scores {scores})")
     for name, v in st["stages"].items():
         if isinstance(v, dict):
             mark = "done" if v["done"] == v["total"] else "open"
@@ -134,12 +144,24 @@ def _cmd_status(args: argparse.Namespace) -> int:
         print(f"set aside {f['id']} ({f.get('path', '?')}): {f['reason']}")
     for e in st.get("errors", []):
         print(f"failed   {e['task']}: {e['error']}")
+    for d in st.get("damaged", []):
+        print(f"damaged  {d['node']}: {d['reason']} (the next run redoes it)")
+    run = st.get("running")
+    if run is not None:
+        print(f"running  pid {run.get('pid', '?')} on host {run.get('host', '?')} since "
+              f"{run.get('started', '?')} ({run.get('command', '?')})"
+              + (": no longer running, the next run takes its lock over"
+                 if run.get("stale") else ""))
     print("finished" if st["finished"] else "not finished: rerun the same `fmapflow run` "
           "command to resume")
     return 0 if st["finished"] else 3
 
 
-def _cmd_transfer(args: argparse.Namespace) -> int:
+def _vertex_ids(args: argparse.Namespace, *, required: bool = True) -> list[int] | None:
+    """The vertex ids of ``--vertices`` or ``--vertices-file`` (None if neither and not
+    ``required``)."""
+    if args.vertices is None and args.vertices_file is None and not required:
+        return None
     if (args.vertices is None) == (args.vertices_file is None):
         raise InputError("give exactly one of --vertices and --vertices-file")
     if args.vertices is not None:
@@ -157,7 +179,33 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
             raise InputError(f"{where}: item {k + 1} ({tok!r}) is not a vertex id") from None
     if not ids:
         raise InputError(f"{where}: no vertex ids")
-    out = open_store(args.store).transfer(args.source, args.target, ids)
+    return ids
+
+
+def _cmd_transfer(args: argparse.Namespace) -> int:
+    out = open_store(args.store).transfer(args.source, args.target, _vertex_ids(args))
+    sys.stdout.write("".join(f"{int(v)}\n" for v in out))
+    return 0
+
+
+def _cmd_match(args: argparse.Namespace) -> int:
+    ids = _vertex_ids(args, required=False)
+    if args.meshes:
+        if len(args.meshes) != 2 or args.store:
+            raise InputError("give two meshes (fmapflow match A.off B.off) or --store with "
+                             "--source and --target")
+        a, b = (load_shape(m) for m in args.meshes)
+        out, name = match_shapes(a, b, matcher=args.matcher, vertices=ids,
+                                 samples=args.samples, seed=args.seed)
+        log.info("%s -> %s: %s matcher", a.id, b.id, name)
+    else:
+        if not (args.store and args.source and args.target):
+            raise InputError("give --store, --source and --target (or two mesh files)")
+        if args.matcher != "auto":
+            raise InputError("--matcher is for two mesh files; a store uses its run's")
+        if ids is None:
+            raise InputError("give --vertices or --vertices-file (as for transfer)")
+        out = open_store(args.store).match(args.source, args.target, ids)
     sys.stdout.write("".join(f"{int(v)}\n" for v in out))
     return 0
 
@@ -183,7 +231,7 @@ def _region_from(args: argparse.Namespace) -> dict:
     return {
         "faces": _id_list(args.faces, "--faces"),
         "vertices": _id_list(args.vertices, "--vertices"),
-        "part": args.part, "labels": args.labels,
+        "part": args.part, "labels": args.labels, "part_names": args.part_names,
     }
 
 
@@ -222,8 +270,11 @@ def _cmd_coseg(args: argparse.Namespace) -> int:
                                merge_effect=args.merge_effect,
                                merge_area_ratio=args.merge_area_ratio,
                                merge_exclusive=args.merge_exclusive, heat=args.heat)
+    names = res.get("part_names")
+    parts = (", ".join(names.get(str(k), f"part {k}") for k in range(res["n_parts"]))
+             if names else " ".join(str(g) for g in res["parts"]))
     log.info("%d subspaces of (14); %d parts over %d shapes: %s", res["n_groups"],
-             res["n_parts"], res["n_shapes"], " ".join(str(g) for g in res["parts"]))
+             res["n_parts"], res["n_shapes"], parts)
     log.info("wrote %d .seg files, coseg.json%s to %s", len(res["segmented"]),
              ", coseg.png" if "figure" in res else "", args.out)
     return 0
@@ -258,7 +309,8 @@ def _add_solve(sub) -> None:
         "NET.npz: 'Y' (N,L,K), 'Y_pinv' (N,K,L), 'latent_dim'; X_ij = Y_pinv[j] @ Y[i].",
     )
     s.add_argument("--input", required=True, help="correspondences CORR.npz")
-    s.add_argument("--output", required=True, help="map network NET.npz to write")
+    s.add_argument("--out", "--output", dest="out", required=True,
+                   help="map network NET.npz to write (--output: the same)")
     s.add_argument("--method", default="admm", choices=["admm", "sdp", "cvxpy"],
                    help="solver of (7): admm (fast, default), sdp (paper's ADMM), cvxpy "
                    "(reference, small problems only)")
@@ -368,6 +420,9 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
                        help="scheduler file of a running Dask cluster")
     r.add_argument("--overwrite", action="store_true",
                    help="delete an existing store and start again")
+    r.add_argument("--wait", action="store_true",
+                   help="when another run is writing the store (it holds STORE/.fmapflow.lock),"
+                   " wait for it to end instead of stopping with an error")
     r.add_argument("--summary", default=None, help="also write the run summary as JSON here")
     r.set_defaults(func=_cmd_run)
 
@@ -382,7 +437,10 @@ def _add_status(sub) -> None:
     t.add_argument("--store", required=True, help="the run's Zarr store")
     t.add_argument("--json", action="store_true", help="print JSON")
     t.add_argument("--verify", action="store_true",
-                   help="also verify the checksum of every finished block (reads the store)")
+                   help="verify the SHA-256 digest of every finished block (reads the whole "
+                   "store); without it, a cheap check that every file of every finished "
+                   "block still has the size it was written with. Failed blocks are listed "
+                   "with the reason ('damaged' in --json)")
     t.set_defaults(func=_cmd_status)
 
 
@@ -402,6 +460,33 @@ def _add_transfer(sub) -> None:
     x.set_defaults(func=_cmd_transfer)
 
 
+def _add_match(sub) -> None:
+    """The ``match`` command."""
+    x = sub.add_parser(
+        "match", help="the pairwise map of the matcher alone, without the network",
+        description="Print, one per line, the target vertex id (0-based, as in the target "
+        "file) of every given source vertex under the pairwise matcher alone -- what the "
+        "network starts from, to compare with `fmapflow transfer`. On a store "
+        "(--store --source --target --vertices, as for transfer) it uses the run's matcher, "
+        "configuration and samples; on two mesh files (fmapflow match A.off B.off) the "
+        "--matcher (auto: rigid or spectral from the meshes), all source vertices unless "
+        "--vertices is given (-1: a vertex removed by cleaning).",
+    )
+    x.add_argument("meshes", nargs="*", metavar="MESH", help="source and target mesh files")
+    x.add_argument("--store", default=None, help="a finished run's Zarr store")
+    x.add_argument("--source", default=None, help="source shape id (with --store)")
+    x.add_argument("--target", default=None, help="target shape id (with --store)")
+    x.add_argument("--vertices", default=None, help="comma-separated source vertex ids")
+    x.add_argument("--vertices-file", default=None, help="file with one source vertex id per line")
+    x.add_argument("--matcher", default="auto", choices=["auto", *MATCHERS],
+                   help="two mesh files: the matcher (default auto)")
+    x.add_argument("--samples", type=int, default=_D("samples"),
+                   help="two mesh files: the matcher's samples (default %(default)s)")
+    x.add_argument("--seed", type=int, default=_D("seed"),
+                   help="two mesh files: random seed (default %(default)s)")
+    x.set_defaults(func=_cmd_match)
+
+
 def _add_explore(sub) -> None:
     """The ``explore`` command."""
     e = sub.add_parser(
@@ -417,8 +502,9 @@ Explore a finished run with shape difference operators (paper section 5.2):
   classify     k-means classes of shape-difference descriptors against landmark shapes
                (Figure 12): DIR/classes.json, DIR/classes.png
 The region is given as file face ids (--faces), file vertex ids (--vertices, 0-based as in
-the file) or a part label (--part, with --labels or a generated collection's labels/);
-without any of them the whole shape is used.
+the file) or a part (--part, with --labels or a generated collection's labels/; a number,
+or a name of the label table: --part-names or the collection's labels.json); without any
+of them the whole shape is used.
 """,
     )
     esub = e.add_subparsers(dest="action", metavar="ACTION", required=True)
@@ -429,11 +515,17 @@ without any of them the whole shape is used.
                        help=f"comma-separated face ids of {on} (0-based, file order)")
         q.add_argument("--vertices", default=None,
                        help=f"comma-separated vertex ids of {on} (0-based, file order)")
-        q.add_argument("--part", type=int, default=None,
-                       help=f"part label of {on}: its faces with this label")
+        q.add_argument("--part", default=None,
+                       help=f"part of {on}: its faces with this label, given as a number "
+                       "(3) or a name of the collection's label table (leg; "
+                       "case-insensitive, plurals accepted)")
         q.add_argument("--labels", default=None,
                        help="per-face labels (.seg) for --part (default: the collection's "
                        "labels/<id>.seg next to shapes/)")
+        q.add_argument("--part-names", default=None, metavar="FILE",
+                       help="label table for a named --part: JSON {\"name\": label} or "
+                       "{\"label\": \"name\"} (default: labels.json beside the --labels "
+                       "file or beside shapes/, as a generated collection has)")
         q.add_argument("--top", type=int, default=10, help="shapes reported (default 10)")
         q.add_argument("--out", required=True, help="output folder")
         q.add_argument("--no-plot", action="store_true", help="write the JSON only")
@@ -539,22 +631,57 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"fmapflow {__version__}")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_CommandParser)
     for add in (_add_generate, _add_solve, _add_demo, _add_run, _add_status, _add_transfer,
-                _add_explore, _add_coseg):
+                _add_match, _add_explore, _add_coseg):
         add(sub)
     return p
+
+
+def _log_options() -> argparse.ArgumentParser:
+    """-v / -q of every command, after the command (``fmapflow run ... -v``): own dests,
+    unset unless given, so main() adds them to those given before the command."""
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", dest="verbose_after", action="count",
+                        default=argparse.SUPPRESS, help="more log output (-vv: Dask's too)")
+    common.add_argument("-q", "--quiet", dest="quiet_after", action="store_true",
+                        default=argparse.SUPPRESS, help="only warnings and errors")
+    return common
+
+
+class _CommandParser(argparse.ArgumentParser):
+    """The parser of a command (and of an ``explore`` action): with :func:`_log_options`."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs["parents"] = [*kwargs.get("parents", ()), _log_options()]
+        super().__init__(*args, **kwargs)
+
+
+def _stdout_closed() -> int:
+    """The reader of stdout went away (``fmapflow status --json | head -1``): stop quietly,
+    as Unix tools do, with exit status 141 (128 + SIGPIPE)."""
+    try:  # the interpreter flushes stdout at exit: into /dev/null, not the closed pipe
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout is no file (replaced in-process): nothing to do
+        pass
+    return 141
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    configure(-1 if args.quiet else args.verbose)
+    quiet = args.quiet or getattr(args, "quiet_after", False)
+    configure(-1 if quiet else args.verbose + getattr(args, "verbose_after", 0))
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, not as a traceback at exit
+        return code
+    except BrokenPipeError:
+        return _stdout_closed()
     except FmapflowError as exc:
         log.error("%s", exc)
         return 1

@@ -46,12 +46,15 @@ import numpy as np
 from matplotlib import colormaps
 
 from ..errors import InputError
+from ..evaluation.datasets import read_seg
 from ..geometry.mesh import read_trimesh
+from ..log import get_logger
 from ..workflow.store import jsonable
 from ..workflow.stored import StoredNetwork
 from . import render as R
 from .coseg import cosegment, face_adjacency
 from .explore import _store
+from .part_names import TABLE_FILE, read_label_table, vote_part_names
 
 __all__ = ["GALLERY_SHAPES", "shape_coseg_inputs", "cosegment_run", "write_cosegmentation",
            "render_labels"]
@@ -102,6 +105,55 @@ def _file_labels(labels: np.ndarray, inp: dict) -> np.ndarray:
     return out
 
 
+def truth_part_names(st: StoredNetwork, ids, labels, inputs) -> dict[int, str]:
+    """Names of the found parts from a collection's ground truth, where it has one.
+
+    For shapes ``DIR/shapes/<id>.*`` with a label table ``DIR/labels.json`` and ground-truth
+    labels ``DIR/labels/<id>.seg`` (a generated collection), part k is named by the
+    area-weighted majority of the ground-truth names over its faces
+    (:func:`fmapflow.apps.part_names.vote_part_names`).  ``labels``: the found labels of
+    the cleaned faces of each shape of ``ids``; ``inputs``: their
+    :func:`shape_coseg_inputs`.  Returns ``{}`` when no shape has both (nothing named);
+    an unreadable table or truth file is logged and skipped.
+    """
+    log = get_logger("apps.coseg")
+    tables: dict[Path, dict[int, str] | None] = {}
+    parts, truth, areas = [], [], []
+    names: dict[str, int] = {}  # every root's names, numbered: roots may have own tables
+    unnamed = 2**40  # a ground-truth label missing from its table
+    for sid, lab in zip(ids, labels, strict=True):
+        root = Path(st.shape_path(sid)).parent.parent
+        if root not in tables:
+            tables[root] = None
+            if (root / TABLE_FILE).is_file():
+                try:
+                    tables[root] = read_label_table(root / TABLE_FILE)
+                except InputError as exc:
+                    log.warning("part names: %s", exc)
+        seg = root / "labels" / f"{sid}.seg"
+        if tables[root] is None or not seg.is_file():
+            continue
+        inp = inputs[sid]
+        try:
+            gt = read_seg(seg, n_faces=int(inp["n_file_faces"]))
+        except InputError as exc:
+            log.warning("part names: %s", exc)
+            continue
+        src = inp["source_face_ids"]
+        if src is not None:
+            gt = gt[np.asarray(src, dtype=np.int64)]
+        code = {k: names.setdefault(v, len(names)) for k, v in tables[root].items()}
+        parts.append(lab)
+        u, inv = np.unique(gt, return_inverse=True)
+        coded = np.array([code.get(t, unnamed) if t >= 0 else -1 for t in u.tolist()],
+                         dtype=np.int64)
+        truth.append(coded[inv.ravel()])
+        areas.append(inp["areas"])
+    if not parts:
+        return {}
+    return vote_part_names(parts, truth, areas, {v: k for k, v in names.items()})
+
+
 def cosegment_run(store, *, threshold: float = 0.9, smoothness: float = 1.0,
                   shapes: int | None = None, backend: str = "auto", method: str = "refined",
                   **options) -> dict[str, Any]:
@@ -123,8 +175,9 @@ def cosegment_run(store, *, threshold: float = 0.9, smoothness: float = 1.0,
     dict
         ``ids`` (the shapes segmented), ``result`` (the :class:`CosegResult`, rows of the
         segmented shapes only), ``inputs`` ({id: shape_coseg_inputs}), ``file_labels``
-        ({id: int array, one per file face}), ``all_ids`` (every shape of the network) and
-        ``seconds``.
+        ({id: int array, one per file face}), ``all_ids`` (every shape of the network),
+        ``part_names`` ({part: name} from the collection's ground truth, see
+        :func:`truth_part_names`; ``{}`` without one) and ``seconds``.
     """
     if shapes is not None and (isinstance(shapes, bool) or int(shapes) < 1):
         raise InputError(f"shapes must be a positive integer, got {shapes!r}")
@@ -153,10 +206,13 @@ def cosegment_run(store, *, threshold: float = 0.9, smoothness: float = 1.0,
         raise InputError(f"co-segmentation failed: {exc}") from None
     t3 = time.perf_counter()
     file_labels = {sid: _file_labels(res.labels[s], inputs[sid]) for s, sid in enumerate(ids)}
+    part_names = truth_part_names(st, ids, [res.labels[s] for s in range(len(ids))], inputs)
     return {
         "ids": ids, "all_ids": all_ids, "result": res,
         "inputs": {sid: inputs[sid] for sid in ids}, "file_labels": file_labels,
-        "seconds": {"open": t1 - t0, "inputs": t2 - t1, "cosegment": t3 - t2},
+        "part_names": part_names,
+        "seconds": {"open": t1 - t0, "inputs": t2 - t1, "cosegment": t3 - t2,
+                    "names": time.perf_counter() - t3},
     }
 
 
@@ -210,8 +266,10 @@ def write_cosegmentation(store, *, out, threshold: float = 0.9, smoothness: floa
 
     JSON keys: ``groups`` / ``n_groups`` (the subspaces of (14)), ``parts`` / ``n_parts``
     (label k's prototypes, or ``[k]`` = group k for ``method="subspaces"``),
-    ``presence`` (labels present on each segmented shape), ``label_counts`` (file faces
-    per label), ``energies``, ``clustering`` (silhouettes, merge effects), ``seconds``."""
+    ``part_names`` (only for a collection with a label table and ground-truth labels beside
+    its shapes: ``{"k": name}``, :func:`truth_part_names`), ``presence`` (labels present
+    on each segmented shape), ``label_counts`` (file faces per label), ``energies``,
+    ``clustering`` (silhouettes, merge effects), ``seconds``."""
     run = cosegment_run(store, threshold=threshold, smoothness=smoothness, shapes=shapes,
                         backend=backend, method=method, **options)
     res, ids = run["result"], run["ids"]
@@ -236,6 +294,8 @@ def write_cosegmentation(store, *, out, threshold: float = 0.9, smoothness: floa
         "n_groups": len(res.groups),
         "parts": [[int(x) for x in g] for g in res.parts],
         "n_parts": G,
+        **({"part_names": {str(k): v for k, v in run["part_names"].items()}}
+           if run["part_names"] else {}),
         "presence": {sid: [int(g) for g in np.flatnonzero(res.presence[s])]
                      for s, sid in enumerate(ids)},
         "clustering": jsonable(res.info),

@@ -40,6 +40,7 @@ from ..log import get_logger
 from ..workflow.store import RunStore
 from ..workflow.stored import StoredNetwork
 from .differences import classify, difference_descriptors, interpolate, roi_retrieval
+from .part_names import resolve_part
 from .render import render_gallery, scatter_plot
 
 __all__ = [
@@ -71,9 +72,12 @@ class Region:
         Region area / shape area.
     kind : str
         ``"faces"``, ``"vertices"``, ``"part"`` or ``"whole"``.
+    part : dict or None
+        For a part: ``{"labels": [int], "name": str or None}`` (the name when given by name).
     """
 
-    def __init__(self, shape_id, g, g_raw, vertices, faces, face_mask, area_fraction, kind):
+    def __init__(self, shape_id, g, g_raw, vertices, faces, face_mask, area_fraction, kind,
+                 part=None):
         self.shape_id = shape_id
         self.g = g
         self.g_raw = g_raw
@@ -82,12 +86,16 @@ class Region:
         self.face_mask = face_mask
         self.area_fraction = area_fraction
         self.kind = kind
+        self.part = part
 
     def summary(self) -> dict[str, Any]:
-        return {
+        out = {
             "shape": self.shape_id, "kind": self.kind,
             "faces": int(self.face_mask.sum()), "area_fraction": float(self.area_fraction),
         }
+        if self.part is not None:
+            out["part"] = dict(self.part)
+        return out
 
 
 def _store(store) -> StoredNetwork:
@@ -122,29 +130,33 @@ def _ids(values, name: str) -> np.ndarray:
     return a
 
 
-def _part_faces(path: Path, shape_id: str, part: int, labels) -> np.ndarray:
-    """File face ids with part label ``part``."""
+def _part_faces(path: Path, shape_id: str, part: list[int], labels,
+                name: str | None = None) -> np.ndarray:
+    """File face ids with one of the part labels ``part`` (``name``: its name, if given)."""
+    what = str(part[0]) if len(part) == 1 else str(part)
+    if name is not None:
+        what = f"{what} ({name!r})"
     if labels is None:
         cand = path.parent.parent / "labels" / f"{shape_id}.seg"
         if not cand.is_file():
             raise InputError(
-                f"part={part}: no labels given and no {cand} (a generated collection's "
+                f"part={what}: no labels given and no {cand} (a generated collection's "
                 "DIR/labels/<id>.seg)")
         labels = read_seg(cand)
     elif isinstance(labels, str | Path):
         labels = read_seg(labels)
     lab = np.asarray(labels).ravel()
-    faces = np.flatnonzero(lab == int(part))
+    faces = np.flatnonzero(np.isin(lab, np.asarray(part, dtype=np.int64)))
     if faces.size == 0:
         have = sorted({int(x) for x in np.unique(lab)})
         raise InputError(f"shape {shape_id!r}: the region is empty: no face has part label "
-                         f"{part} (labels present: {have})")
+                         f"{what} (labels present: {have})")
     return faces
 
 
 def load_region(
     store, shape_id: str, *, faces=None, vertices=None, part=None, labels=None,
-    normalize: bool = True,
+    part_names=None, normalize: bool = True,
 ) -> Region:
     """Resolve a region of interest and project its indicator (module docstring).
 
@@ -158,10 +170,16 @@ def load_region(
         Face ids of the input file (0-based, file order).
     vertices : array_like of int, optional
         Vertex ids of the input file (0-based).
-    part : int, optional
+    part : int or str, optional
         A part label: the faces with this label in ``labels`` (per-face labels of the file,
         an array or a ``.seg`` path; default ``DIR/labels/<id>.seg`` of a generated
-        collection whose meshes are ``DIR/shapes/<id>.*``).
+        collection whose meshes are ``DIR/shapes/<id>.*``).  A name (``"leg"``) is looked
+        up in the collection's label table (:mod:`fmapflow.apps.part_names`: ``part_names``,
+        else ``labels.json`` beside the labels file or beside the shapes' folder); a string
+        of digits is a label.
+    part_names : path, dict or list, optional
+        The label table for a named ``part`` (JSON ``{"name": label}`` or
+        ``{"label": "name"}``).
     normalize : bool
         Scale g to unit norm.
 
@@ -171,7 +189,8 @@ def load_region(
     ------
     InputError
         Unknown shape, more than one region kind, empty region, ids out of range or
-        removed by cleaning, a mesh that no longer matches the store.
+        removed by cleaning, a mesh that no longer matches the store, an unknown part name
+        or a part name without a label table.
     """
     st = _store(store)
     given = [n for n, v in (("faces", faces), ("vertices", vertices), ("part", part))
@@ -191,9 +210,14 @@ def load_region(
     a = np.bincount(F.ravel(), weights=corner, minlength=nv)  # lumped vertex areas
 
     kind = given[0] if given else "whole"
+    part_info = None
+    if kind == "part":
+        part_labels, part_name = resolve_part(part, shape_path=path, labels=labels,
+                                              part_names=part_names)
+        part_info = {"labels": part_labels, "name": part_name}
     if kind in ("faces", "part"):
         ids = (_ids(faces, "faces") if kind == "faces"
-               else _part_faces(path, shape_id, int(part), labels))
+               else _part_faces(path, shape_id, part_labels, labels, part_name))
         n_file = nf if shape.source_face_ids is None else int(shape.source_face_ids.max()) + 1
         bad = ids[(ids < 0) | (ids >= n_file)]
         if bad.size:
@@ -240,18 +264,18 @@ def load_region(
         raise InputError(f"shape {shape_id!r}: the region's indicator projects to zero in the "
                          f"basis (region too small for K={Phi.shape[1]}?)")
     g = g_raw / nrm if normalize else g_raw.copy()
-    return Region(shape_id, g, g_raw, V, F, mask, area_fraction, kind)
+    return Region(shape_id, g, g_raw, V, F, mask, area_fraction, kind, part_info)
 
 
 def region_function(store, shape_id: str, *, faces=None, vertices=None, part=None,
-                    labels=None, normalize: bool = True) -> np.ndarray:
+                    labels=None, part_names=None, normalize: bool = True) -> np.ndarray:
     """Coefficients g (K,) of the region-of-interest indicator on a shape of a run.
 
     See the module docstring for the projection (area-weighted least squares on the stored
     vertex basis, then unit norm) and :func:`load_region` for the parameters.
     """
     return load_region(store, shape_id, faces=faces, vertices=vertices, part=part,
-                       labels=labels, normalize=normalize).g
+                       labels=labels, part_names=part_names, normalize=normalize).g
 
 
 def _as_region(store, shape_id, region) -> Region:
@@ -263,7 +287,8 @@ def _as_region(store, shape_id, region) -> Region:
     if region is None:
         return load_region(store, shape_id)
     if isinstance(region, dict):
-        extra = set(region) - {"faces", "vertices", "part", "labels", "normalize"}
+        extra = set(region) - {"faces", "vertices", "part", "labels", "part_names",
+                               "normalize"}
         if extra:
             raise InputError(f"unknown region keys {sorted(extra)}")
         return load_region(store, shape_id, **region)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import os
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -461,6 +462,36 @@ def _read_manifest(path: Path) -> dict[str, Path]:
 
 
 
+def _walk_shape_files(root: Path) -> tuple[list[Path], int, int]:
+    """Shape files under a folder, following symbolic links to folders and files.
+
+    A real folder is entered once, so a link loop (a link to an ancestor) or two links to
+    one folder add nothing twice.  Paths are kept as found (through the links: the id of
+    ``DIR/<link>/mesh.off`` is ``<link>``).  Returns the sorted paths, the number of linked
+    folders entered and the number of linked shape files.
+    """
+    files: list[Path] = []
+    seen: set[str] = set()
+    linked_dirs = linked_files = 0
+    for dirpath, dirnames, filenames in os.walk(root, followlinks=True):
+        real = os.path.realpath(dirpath)
+        if real in seen:
+            dirnames[:] = []  # visited already: do not descend again
+            continue
+        seen.add(real)
+        linked_dirs += dirpath != str(root) and os.path.islink(dirpath)
+        for name in filenames:
+            p = Path(dirpath, name)
+            if p.suffix.lower() not in SUPPORTED_EXTENSIONS:
+                continue
+            if p.is_file():
+                files.append(p)
+                linked_files += p.is_symlink()
+            elif p.is_symlink():
+                logger.warning("%s: broken symbolic link (to %s), skipped", p, os.readlink(p))
+    return sorted(files), linked_dirs, linked_files
+
+
 def find_shape_files(
     source: str | Path | Mapping[str, str | Path] | Sequence[str | Path],
 ) -> dict[str, Path]:
@@ -469,7 +500,8 @@ def find_shape_files(
     Parameters
     ----------
     source : str, Path, mapping or sequence
-        A folder (searched recursively for :data:`SUPPORTED_EXTENSIONS`; ``<class>/<id>/mesh.off``
+        A folder (searched recursively for :data:`SUPPORTED_EXTENSIONS`, following symbolic
+        links to folders and files, each real folder once; ``<class>/<id>/mesh.off``
         gives id ``<id>``), a manifest file (JSON object ``{id: path}``, or a fmapflow
         synthetic-collection ``manifest.json`` with ``{"shapes": {id: {"shape": path}}}``, or a
         two-column
@@ -497,13 +529,13 @@ def find_shape_files(
     else:
         src = Path(source)
         if src.is_dir():
-            files = sorted(
-                p
-                for p in src.rglob("*")
-                if p.suffix.lower() in SUPPORTED_EXTENSIONS and p.is_file()
-            )
+            files, linked_dirs, linked_files = _walk_shape_files(src)
             for p in files:
                 _add_unique(found, shape_id_from_path(p), p)
+            links = [f"{n} linked {what}{'s' if n != 1 else ''}"
+                     for n, what in ((linked_dirs, "folder"), (linked_files, "file")) if n]
+            logger.info("found %d shape files in %s%s", len(files), src,
+                        f" ({', '.join(links)})" if links else "")
         elif src.is_file():
             if src.suffix.lower() in SUPPORTED_EXTENSIONS:
                 _add_unique(found, shape_id_from_path(src), src)

@@ -5,7 +5,7 @@ pseudo-inverses; every map, in or out of the input pair graph, is ``X_ij = Y_j^+
 (eq. 4 and 5).  Storing Y is the compact encoding the paper points out (section 2.2): N L K
 numbers instead of N^2 K^2.
 
-File format ``NET.npz`` (also written by ``fmapflow solve --output NET.npz``), read with
+File format ``NET.npz`` (also written by ``fmapflow solve --out NET.npz``), read with
 ``allow_pickle=False``:
 
 ===============  ==================  =======================================================

@@ -13,12 +13,13 @@ from typing import Any
 import numpy as np
 
 from ..network.mapnet import MapNetwork
+from .lock import lock_holder
 from .schema import init_path, level_path, network_path
 from .store import RunStore
 from .stored import StoredNetwork, network_batches, read_network
 from .upper import init_tasks
 
-__all__ = ["open_network", "run_status", "transfer_vertices"]
+__all__ = ["open_network", "run_status", "task_nodes", "transfer_vertices"]
 
 
 def open_network(store: str | Path | RunStore, *, verify: bool = True) -> MapNetwork:
@@ -55,6 +56,23 @@ def transfer_vertices(
     return StoredNetwork(store).transfer(source, target, vertices)
 
 
+def task_nodes(st: RunStore) -> dict[str, list[str]]:
+    """The task nodes of a planned run by stage, in the order they run (every node kind
+    with a completion marker: level-1 groups, inter-latent maps, upper-level groups,
+    composition batches); empty before the plan."""
+    h = st.meta.get("hierarchy")
+    if h is None:
+        return {}
+    out = {"level 1": [level_path(1, g) for g in range(len(h["levels"][0]))]}
+    for lvl in range(1, len(h["levels"])):
+        out[f"init {lvl + 1}"] = [init_path(lvl + 1, G, a)
+                                  for G in range(len(h["levels"][lvl]))
+                                  for a in init_tasks(h["edges"][lvl][G])]
+        out[f"level {lvl + 1}"] = [level_path(lvl + 1, G) for G in range(len(h["levels"][lvl]))]
+    out["compose"] = [network_path(b) for b in network_batches(st)]
+    return out
+
+
 def run_status(store: str | Path, *, verify: bool = False) -> dict[str, Any]:
     """What a run has done, what is left, what failed and why.
 
@@ -62,7 +80,18 @@ def run_status(store: str | Path, *, verify: bool = False) -> dict[str, Any]:
     ----------
     store : path
     verify : bool
-        Also check every finished node's digests (reads the whole store).
+        Also check every finished node's digests and that the driver's ``shapes`` arrays
+        decode (reads the whole store).  Without it, the cheap check of
+        :meth:`~fmapflow.workflow.store.RunStore.check` (file sizes, no array data).
+
+    Returns
+    -------
+    dict
+        ``stages`` (done/total per stage), ``set_aside``, ``errors`` (of the last run),
+        ``damaged`` (``[{"node", "stage", "reason"}]``: nodes with a completion marker
+        that fail the check; the next run redoes them), ``checked`` ("files" or
+        "digests"), ``running`` (the lock file of a run writing the store, or None),
+        ``finished``.
     """
     st = RunStore(store)
     meta = st.meta
@@ -71,7 +100,11 @@ def run_status(store: str | Path, *, verify: bool = False) -> dict[str, Any]:
         "created": meta.get("created"),
         "config": meta.get("resolved", meta.get("config")),
         "versions": meta.get("versions"),
+        "matcher_probe": meta.get("matcher_probe"),
         "inputs": len(meta.get("inputs", {}).get("ids", [])),
+        "running": lock_holder(st.path),
+        "checked": "digests" if verify else "files",
+        "damaged": [],
     }
     shapes = meta.get("shapes")
     if shapes is None:
@@ -88,23 +121,16 @@ def run_status(store: str | Path, *, verify: bool = False) -> dict[str, Any]:
         out["finished"] = False
         return out
 
-    def count(name: str, nodes: list[str]) -> None:
+    for name, nodes in task_nodes(st).items():
         done = 0
         for node in nodes:
-            m = st.finished(node, verify=verify)
+            m, problem = st.check(node, verify=verify)
             if m is not None:
                 done += 1
                 set_aside.extend(m.get("summary", {}).get("failed", []))
+            elif problem is not None:
+                out["damaged"].append({"node": node, "stage": name, "reason": problem})
         stages[name] = {"done": done, "total": len(nodes)}
-
-    count("level 1", [level_path(1, g) for g in range(len(h["levels"][0]))])
-    for lvl in range(1, len(h["levels"])):
-        nodes = []
-        for G in range(len(h["levels"][lvl])):
-            nodes += [init_path(lvl + 1, G, a) for a in init_tasks(h["edges"][lvl][G])]
-        count(f"init {lvl + 1}", nodes)
-        count(f"level {lvl + 1}", [level_path(lvl + 1, G) for G in range(len(h["levels"][lvl]))])
-    count("compose", [network_path(b) for b in network_batches(st)])
     out["levels"] = len(h["levels"])
     out["groups"] = [len(g) for g in h["levels"]]
     out["stages"] = stages

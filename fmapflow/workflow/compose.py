@@ -89,4 +89,4 @@ def compose_batch(store_path: str, batch: int, shapes: list[int], *deps: Any) ->
         node, NETWORK, {"members": ids[order], "Y": Y[order], "Y_pinv": Yp[order]},
         {"summary": summary},
     )
-    return {"status": "computed", "node": node, **summary}
+    return {"status": "computed", "node": node, "redone": store.redo_reason, **summary}

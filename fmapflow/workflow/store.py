@@ -13,6 +13,19 @@ marker exists *and* every digest matches, so a half-written, truncated or corrup
 redone instead of accepted (a missing chunk reads as the fill value, which is why existence
 alone is not enough).  Every chunk also carries a CRC32C checksum (the ``crc32c`` codec).
 
+Two checks of a finished node (:meth:`RunStore.check`).  The cheap one (``fmapflow status``,
+the driver before it submits) reads no array data: the marker also records the byte size of
+every file of every array (``zarr.json`` and chunks, ``files``), and each must still exist
+with that size, which catches truncated, emptied and lost chunk files.  (Zarr does not
+write chunks that are all fill value, so the array metadata alone cannot say which chunk
+files must exist.)  Markers written before sizes were recorded fall back to decoding the
+first and last chunk of every array.  The full one (``verify=True``: every task before it
+skips its node, ``fmapflow status --verify``) adds the digests.
+
+While a run writes the store its driver holds ``STORE/.fmapflow.lock``
+(:mod:`fmapflow.workflow.lock`); it is no Zarr node (Zarr skips it when it lists the root's
+members, with a warning) and creating or overwriting a store keeps it.
+
 Only numeric dtypes are stored; strings live in JSON attributes.  No pickles, no object
 codecs.
 """
@@ -37,9 +50,10 @@ from ..errors import InputError
 from ..log import get_logger
 from .schema import FORMAT, FORMAT_VERSION, READABLE_VERSIONS, NodeSpec
 
-__all__ = ["MARKER", "RunStore", "digest", "open_task", "versions"]
+__all__ = ["LOCK", "MARKER", "RunStore", "check_store_path", "digest", "open_task", "versions"]
 
 MARKER = "_done"
+LOCK = ".fmapflow.lock"  # the driver's lock file in the store folder (workflow.lock)
 
 log = get_logger("fmapflow.workflow.store")
 
@@ -55,6 +69,20 @@ def digest(a: np.ndarray) -> str:
     h.update(f"{a.dtype.str}{a.shape}".encode())
     h.update(a.tobytes())
     return h.hexdigest()
+
+
+def check_store_path(path: Path) -> None:
+    """Refuse a store path that is a file or lies under one (an InputError naming it)."""
+    if path.is_file():
+        raise InputError(f"{path}: is a file, not a store folder")
+    for parent in path.parents:
+        if parent.is_file():
+            raise InputError(f"{path}: {parent} is a file, not a folder")
+
+
+def _entries(path: Path) -> list[Path]:
+    """What a store folder holds besides the driver's lock file."""
+    return [p for p in path.iterdir() if p.name != LOCK]
 
 
 def versions() -> dict[str, str]:
@@ -86,6 +114,7 @@ class RunStore:
 
     def __init__(self, path: str | Path, mode: str = "r"):
         self.path = Path(path)
+        check_store_path(self.path)
         if not (self.path / "zarr.json").is_file():
             raise InputError(f"{self.path}: not a fmapflow store (no zarr.json)")
         try:
@@ -102,6 +131,8 @@ class RunStore:
             )
         self.meta = meta
         self._mode = mode
+        # why the last open_task found its node not finished though it had a marker
+        self.redo_reason: str | None = None
 
     # -- creation (driver) ---------------------------------------------------------------
     @classmethod
@@ -125,18 +156,24 @@ class RunStore:
             The existing store was made with another configuration or other inputs.
         """
         path = Path(path)
+        check_store_path(path)
         if path.exists() and overwrite:
-            if (path / "zarr.json").is_file() or not any(path.iterdir()):
-                shutil.rmtree(path)
+            if (path / "zarr.json").is_file() or not _entries(path):
+                for p in _entries(path):  # everything but the lock of the run doing this
+                    if p.is_dir() and not p.is_symlink():
+                        shutil.rmtree(p)
+                    else:
+                        p.unlink()
             else:
                 raise InputError(f"{path}: exists and is not a fmapflow store; not deleting it")
         if (path / "zarr.json").is_file():
             st = cls(path, mode="r+")
             st.check_matches(config, inputs)
             return st
-        if path.exists() and any(path.iterdir()):
+        if path.exists() and _entries(path):
             raise InputError(f"{path}: exists, is not empty and is not a fmapflow store")
-        root = zarr.open_group(str(path), mode="w")
+        # "a", not "w": "w" would also delete the lock file (the folder holds nothing else)
+        root = zarr.open_group(str(path), mode="a")
         root.attrs["fmapflow"] = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
@@ -203,8 +240,15 @@ class RunStore:
                 dimension_names=dims[name],
             )[...] = a
             digests[name] = digest(a)
-        node.create_group(MARKER, attributes={"digests": digests, **jsonable(attrs)},
-                          overwrite=True)
+        files = {name: self._array_files(path, name) for name in arrays}
+        node.create_group(MARKER, attributes={"digests": digests, "files": files,
+                                              **jsonable(attrs)}, overwrite=True)
+
+    def _array_files(self, path: str, name: str) -> dict[str, int]:
+        """Byte size of every file of an array (``zarr.json``, ``c/0/0``, ...)."""
+        folder = self.path / path / name
+        return {f.relative_to(folder).as_posix(): f.stat().st_size
+                for f in sorted(folder.rglob("*")) if f.is_file()}
 
     def marker(self, path: str) -> dict[str, Any] | None:
         """The attributes of a node's completion marker, or None (not verified)."""
@@ -217,22 +261,64 @@ class RunStore:
             return None
 
     def finished(self, path: str, *, verify: bool = True) -> dict[str, Any] | None:
-        """The marker of a finished node, or None if it is absent, incomplete or corrupt."""
-        m = self.marker(path)
-        if m is None or "digests" not in m:
-            return None
-        if verify:
-            for name, want in m["digests"].items():
-                try:
-                    got = digest(self.root[f"{path}/{name}"][...])
-                except Exception as exc:  # truncated chunk, bad checksum, missing metadata
-                    log.warning("%s/%s: unreadable (%s); the task will be redone", path, name, exc)
-                    return None
-                if got != want:
-                    log.warning("%s/%s: content does not match its digest; the task will be "
-                                "redone", path, name)
-                    return None
+        """The marker of a finished node, or None if it is absent, incomplete or corrupt
+        (logged; see :meth:`check`)."""
+        m, problem = self.check(path, verify=verify)
+        if problem is not None:
+            log.warning("%s: %s; the task will be redone", path, problem)
         return m
+
+    def check(self, path: str, *, verify: bool = True) -> tuple[dict[str, Any] | None,
+                                                               str | None]:
+        """``(marker, None)`` for a finished node; ``(None, None)`` when it has no marker
+        (not done yet); ``(None, reason)`` when it has one but fails the check.
+
+        Without ``verify`` only the cheap check (no array data read when the marker
+        records file sizes; see the module docstring), with it also every digest.
+        """
+        try:
+            m = dict(self.root[f"{path}/{MARKER}"].attrs)
+        except (KeyError, FileNotFoundError):
+            return None, None
+        except Exception as exc:  # damaged marker metadata
+            return None, f"unreadable completion marker ({type(exc).__name__}: {exc})"
+        if not isinstance(m.get("digests"), dict):
+            return None, "incomplete completion marker (no digests)"
+        problem = self._files_problem(path, m)
+        if problem is None and verify:
+            problem = self._digest_problem(path, m["digests"])
+        return (None, problem) if problem is not None else (m, None)
+
+    def _files_problem(self, path: str, m: dict[str, Any]) -> str | None:
+        files = m.get("files")
+        if isinstance(files, dict):
+            for name, sizes in files.items():
+                for rel, size in sizes.items():
+                    try:
+                        got = (self.path / path / name / rel).stat().st_size
+                    except OSError:
+                        return f"{name}: file {rel} is missing"
+                    if got < size:
+                        return f"{name}: file {rel} truncated ({got} of {size} bytes)"
+                    if got != size:
+                        return f"{name}: file {rel} changed ({got} bytes, {size} when written)"
+            return None
+        for name in m["digests"]:  # a marker from before sizes were recorded
+            try:
+                _read_first_and_last_chunk(self.root[f"{path}/{name}"])
+            except Exception as exc:  # truncated chunk, bad checksum, missing metadata
+                return f"{name} unreadable ({type(exc).__name__}: {exc})"
+        return None
+
+    def _digest_problem(self, path: str, digests: dict[str, str]) -> str | None:
+        for name, want in digests.items():
+            try:
+                got = digest(self.root[f"{path}/{name}"][...])
+            except Exception as exc:  # truncated chunk, bad checksum, missing metadata
+                return f"{name} unreadable ({type(exc).__name__}: {exc})"
+            if got != want:
+                return f"{name}: content does not match its digest"
+        return None
 
     def read(self, path: str, *names: str) -> dict[str, np.ndarray]:
         """Arrays of a node."""
@@ -268,10 +354,21 @@ def open_task(store_path: str, node: str) -> tuple[RunStore, dict[str, Any] | No
     """A task's start: the store opened for writing, and the result the task returns at
     once (``status="skipped"``) when its node is already finished and verified."""
     store = RunStore(store_path, mode="r+")
-    done = store.finished(node)
+    done, store.redo_reason = store.check(node)
     if done is None:
+        if store.redo_reason is not None:
+            log.warning("%s: %s; redoing it", node, store.redo_reason)
         return store, None
     return store, {"status": "skipped", "node": node, **done.get("summary", {})}
+
+
+def _read_first_and_last_chunk(a) -> None:
+    """Decode the first and the last chunk of a Zarr array (raises when one is damaged)."""
+    if a.ndim == 0 or a.size == 0:
+        a[...]
+        return
+    a[tuple(slice(0, min(c, s)) for c, s in zip(a.chunks, a.shape, strict=True))]
+    a[tuple(slice((s - 1) // c * c, s) for c, s in zip(a.chunks, a.shape, strict=True))]
 
 
 def _chunks(a: np.ndarray) -> tuple[int, ...]:

@@ -26,6 +26,8 @@ import numpy as np
 
 from ..errors import FmapflowError, InputError
 from ..geometry import Shape, load_shape
+from ..geometry.mesh import read_trimesh
+from ..maps.pairwise import match_shapes
 from ..maps.pointmap import fmap_to_pointmap
 from ..network.mapnet import MapNetwork
 from .schema import APP_CACHE, level_path, network_path
@@ -68,6 +70,20 @@ class StoredBasis:
     @property
     def n_vertices(self) -> int:
         return int(self.evecs.shape[0])
+
+
+def _id_text(ids, limit: int = 8) -> str:
+    """``3, 5 and 9`` / ``3, 5, ... and 12 more``: ids for a message."""
+    ids = [int(i) for i in ids]
+    if len(ids) > limit:
+        return ", ".join(map(str, ids[:limit])) + f" and {len(ids) - limit} more"
+    if len(ids) < 2:
+        return ", ".join(map(str, ids))
+    return ", ".join(map(str, ids[:-1])) + f" and {ids[-1]}"
+
+
+def _vertex_list(ids) -> str:
+    return f"{'vertex' if len(ids) == 1 else 'vertices'} {_id_text(ids)}"
 
 
 def stored_basis(store: RunStore, group: int, position: int) -> StoredBasis:
@@ -262,11 +278,42 @@ class StoredNetwork:
         lookup = {int(x): k for k, x in enumerate(src_ids)}
         bad = [int(x) for x in v if int(x) not in lookup]
         if bad:
-            raise InputError(
-                f"source {shape_id!r}: vertex id(s) {bad[:5]} out of range or removed by "
-                f"cleaning (the file has ids 0..{int(src_ids.max())})"
-            )
+            raise InputError(self._unusable(shape_id, src_ids, bad))
         return np.array([lookup[int(x)] for x in v], dtype=np.int64)
+
+    def _unusable(self, shape_id: str, src_ids: np.ndarray, bad: list[int]) -> str:
+        """Why file vertex ids of a shape have no row: out of range of the file, or removed
+        by cleaning (the reason read from the file, when it can still be read)."""
+        top = int(src_ids.max())
+        try:
+            mesh = read_trimesh(self.shape_path(shape_id))
+        except FmapflowError:  # the file moved since the run: the store alone tells less
+            mesh = None
+        n_file = referenced = None
+        if mesh is not None and len(mesh.vertices) > top:
+            n_file = len(mesh.vertices)
+            referenced = np.zeros(n_file, dtype=bool)
+            referenced[np.asarray(mesh.faces, dtype=np.int64).ravel()] = True
+        n = n_file if n_file is not None else top + 1
+        bad = sorted(set(bad))
+        inside = [b for b in bad if 0 <= b < n]
+        why = ({"unreferenced by any face or only in zero-area faces": inside}
+               if referenced is None else
+               {"unreferenced by any face": [b for b in inside if not referenced[b]],
+                "only in degenerate (zero-area) faces, which were dropped":
+                    [b for b in inside if referenced[b]]})
+        parts = [f"{_vertex_list(ids)} {'was' if len(ids) == 1 else 'were'} removed by "
+                 f"cleaning ({reason})" for reason, ids in why.items() if ids]
+        outside = [b for b in bad if not 0 <= b < n]
+        if outside:
+            size = (f"the file has {n_file} vertices" if n_file is not None
+                    else f"the largest stored id is {top}")
+            parts.append(f"{_vertex_list(outside)} {'is' if len(outside) == 1 else 'are'} "
+                         f"out of range ({size})")
+        missing = np.setdiff1d(np.arange(n), src_ids)
+        usable = f"vertices 0..{n - 1} are usable" + (
+            f" except {_id_text(missing)}" if missing.size else "")
+        return f"source {shape_id!r}: " + "; ".join(parts) + f"; {usable}"
 
     def transfer(self, source: str, target: str, vertices) -> np.ndarray:
         """Image on ``target`` of source vertices through the network's functional map.
@@ -294,6 +341,32 @@ class StoredNetwork:
         X = self.functional_map(source, target)
         img = fmap_to_pointmap(X, bs.evecs[rows], bt.evecs, method="nn")
         return self.vertex_ids(target)[img]
+
+    def match(self, source: str, target: str, vertices=None) -> np.ndarray:
+        """The run's pairwise matcher alone, no network (``fmapflow match --store``).
+
+        The map the network started from: the run's matcher, configuration and samples
+        on the two meshes (:func:`fmapflow.maps.pairwise.match_shapes`).
+
+        Parameters
+        ----------
+        source, target : str
+            Shape ids.
+        vertices : array_like of int, optional
+            File vertex ids of the source (default: every vertex of its file).
+
+        Returns
+        -------
+        ndarray of int64
+            Target file vertex id per source vertex (-1: no image).
+        """
+        cfg = self.config
+        img, _ = match_shapes(
+            self.mesh(source, check=True), self.mesh(target, check=True),
+            matcher=cfg["matcher"], vertices=vertices, samples=int(cfg["samples"]),
+            seed=int(cfg["seed"]), source_samples=self.samples(source),
+            target_samples=self.samples(target))
+        return img
 
     def pointwise_map(self, source: str, target: str) -> np.ndarray:
         """The dense point map: target file vertex id of every source file vertex.

@@ -275,7 +275,7 @@ def interlatent_task(
          "X": np.asarray(X_out).reshape(-1, Lmax, Lmax)},
         {"summary": summary},
     )
-    return {"status": "computed", "node": node, **summary}
+    return {"status": "computed", "node": node, "redone": store.redo_reason, **summary}
 
 
 def keep_member_spaces(
@@ -378,6 +378,6 @@ def solve_latent_group(
         {"members": np.asarray(sub_groups, dtype=np.int64), "Y": Y, "Y_pinv": Yp},
         {"summary": summary},
     )
-    return {"status": "computed", "node": node, **summary}
+    return {"status": "computed", "node": node, "redone": store.redo_reason, **summary}
 
 
