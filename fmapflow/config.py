@@ -13,10 +13,12 @@ from .errors import InputError
 from .maps.registry import matcher_names
 from .network.latent import MU, SIGMA_CUT
 
-__all__ = ["Config", "LATENT_GRAPHS"]
+__all__ = ["Config", "INITIAL_MAPS", "LATENT_GRAPHS"]
 
 #: Graphs of latent-space pairs at upper levels.
 LATENT_GRAPHS = ("knn", "complete")
+#: What the level-1 pairs give the recovery (7).
+INITIAL_MAPS = ("samples", "dense")
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,12 @@ class Config:
         Which pairs of latent spaces get an inter-latent initial map (12) at upper levels.
     latent_knn : int
         k of the latent-space kNN graph when ``latent_graph="knn"``.
+    initial : {"samples", "dense"}
+        What level-1 pairs give (7): ``"samples"``, the functional correspondences of the
+        matched farthest-point samples (paper 4.1); ``"dense"``, the mass-weighted
+        pull-back of the matcher's dense point map in the reduced bases
+        (``X_ij = Phi_j^T M_j Phi_i[T_ji]``, as correspondences ``C = I``, ``D = X_ij``).
+        The user's point correspondences always enter as samples.
     seed : int
         Seed of every random choice of the run.
     """
@@ -91,12 +99,16 @@ class Config:
     grouping_knn: int = 10
     latent_graph: str = "knn"
     latent_knn: int = 10
+    initial: str = "samples"
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.matcher != "auto" and self.matcher not in matcher_names():
             raise InputError(f"unknown matcher {self.matcher!r}: use auto or one of "
                              f"{', '.join(matcher_names())}")
+        if self.initial not in INITIAL_MAPS:
+            raise InputError(f"unknown initial maps {self.initial!r}: use "
+                             f"{' or '.join(INITIAL_MAPS)}")
         if self.latent_graph not in LATENT_GRAPHS:
             raise InputError(f"unknown latent graph {self.latent_graph!r}: use "
                              f"{' or '.join(LATENT_GRAPHS)}")

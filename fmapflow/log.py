@@ -36,3 +36,7 @@ def quiet_dask() -> None:
     """Re-apply the Dask log level (importing distributed resets its loggers)."""
     for name in ("distributed", "bokeh", "tornado"):
         logging.getLogger(name).setLevel(_DASK_LEVEL[0])
+    if _DASK_LEVEL[0] > logging.DEBUG:
+        # distributed's own default: the dashboard's bokeh server warns at every start that
+        # its websocket origin is "*" (the server itself listens on 127.0.0.1 only)
+        logging.getLogger("bokeh").setLevel(logging.ERROR)

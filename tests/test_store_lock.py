@@ -105,7 +105,7 @@ def test_the_lock_is_held_during_a_run_and_gone_after_it(run, tmp_path, monkeypa
     assert not (store / LOCK).exists()  # after the fixture's normal run
     seen = {}
 
-    def fake_run(client, st, *args):
+    def fake_run(client, st, *args, **kwargs):
         seen.update(json.loads((st.path / LOCK).read_text()))
         return {"finished": True}
 
@@ -127,7 +127,7 @@ def test_the_lock_is_released_after_a_failed_or_interrupted_run(run, tmp_path, m
             levels=1, samples=20, basis_size=12), client=object())
     assert not (copy / LOCK).exists()
 
-    def interrupted(*args):
+    def interrupted(*args, **kwargs):
         assert (copy / LOCK).exists()
         raise KeyboardInterrupt
 

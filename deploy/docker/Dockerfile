@@ -13,7 +13,10 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 WORKDIR /tmp/build
 COPY pyproject.toml README.md ./
 COPY fmapflow ./fmapflow
-RUN pip install . && rm -rf /tmp/build
+# with its dependencies: dask[diagnostics] (bokeh, the dashboard on 8787) and tqdm; the
+# build fails if the dashboard could not be served
+RUN pip install . && rm -rf /tmp/build \
+    && python -c "import bokeh, distributed.dashboard.scheduler, tqdm"
 
 RUN useradd --create-home --uid 10001 --user-group fmapflow \
     && mkdir -p /data && chown fmapflow:fmapflow /data

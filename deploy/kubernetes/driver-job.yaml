@@ -1,5 +1,7 @@
-# The driver: `fmapflow run` against the in-cluster scheduler.  Rerunning resumes from the
-# store, so a failed pod is simply retried (backoffLimit); to run again after a change,
+# The driver: `fmapflow run` against the in-cluster scheduler, the Service
+# fmapflow-scheduler of daskcluster.yaml (or of legacy/scheduler.yaml).  Rerunning resumes
+# from the store, so a failed pod is simply retried (backoffLimit); to run again after a
+# change,
 #   kubectl delete job fmapflow-run && kubectl apply -f driver-job.yaml
 apiVersion: batch/v1
 kind: Job

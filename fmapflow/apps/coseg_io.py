@@ -223,37 +223,19 @@ def _palette(n: int) -> np.ndarray:
 
 def render_labels(meshes, labels, titles, path, *, n_labels: int, ncols: int | None = None,
                   suptitle: str | None = None, panel: float = 2.6, dpi: int = 100,
-                  max_faces: int | None = None, seed: int = 0) -> Path:
-    """A gallery of meshes with every face coloured by its label (-1: grey).
+                  max_faces: int | None = None, seed: int = 0, names=None) -> Path:
+    """A gallery of meshes with every face coloured by its label (-1: grey), with a legend.
 
-    Like :func:`fmapflow.apps.render.render_gallery` (same view, shading and face
-    subsampling), with a categorical palette instead of one highlight colour."""
-    if not meshes:
-        raise InputError("render_labels: no meshes")
-    max_faces = R.MAX_FACES if max_faces is None else int(max_faces)
-    pal = _palette(n_labels)
-    n = len(meshes)
-    ncols = min(n, 4) if ncols is None else max(1, min(int(ncols), n))
-    nrows = (n + ncols - 1) // ncols
-    head = 0.5 if suptitle else 0.0
-    height = panel * nrows + head
-    fig = R._figure(panel * ncols, height, dpi)
-    for k, ((V, F), lab, title) in enumerate(zip(meshes, labels, titles, strict=True)):
-        V, F = R._mesh_arrays((V, F))
-        lab = np.asarray(lab, dtype=np.int64)
-        if lab.shape != (len(F),):
-            raise InputError(f"{title}: {lab.size} labels for {len(F)} faces")
-        ax = fig.add_subplot(nrows, ncols, k + 1, projection="3d")
-        keep = R._subsample(len(F), None, max_faces, seed + k)
-        lk = lab[keep]
-        col = np.where((lk >= 0)[:, None], pal[np.clip(lk, 0, len(pal) - 1)], R._BASE)
-        R.draw_faces(ax, V, F, keep, col)
-        ax.set_title(str(title), fontsize=8)
-    if suptitle:
-        fig.suptitle(suptitle, fontsize=10)
-    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01,
-                        top=1 - (head + 0.25) / height if suptitle else 0.97,
-                        wspace=0.02, hspace=0.12)
+    Like :func:`fmapflow.apps.render.render_gallery` (same view and shading), with a
+    categorical palette instead of one highlight colour.  Every face is drawn up to
+    ``max_faces`` per mesh (default :data:`fmapflow.apps.render.FULL_FACES`); a larger mesh
+    is drawn from a per-part subsample that keeps every part
+    (:func:`~fmapflow.apps.render.subsample_parts`).  The legend names the labels shown by
+    ``names`` (``{label: name}``, int or str keys, as ``coseg.json``'s ``part_names``;
+    ``part k`` for the others)."""
+    fig = R.label_figure(meshes, labels, titles, n_labels=n_labels, names=names, ncols=ncols,
+                         suptitle=suptitle, panel=panel, dpi=dpi, seed=seed,
+                         max_faces=R.FULL_FACES if max_faces is None else max_faces)
     return R._save(fig, path)
 
 
@@ -314,7 +296,7 @@ def write_cosegmentation(store, *, out, threshold: float = 0.9, smoothness: floa
             [(inp[sid]["vertices"], inp[sid]["faces"]) for sid in shown], cleaned,
             [f"{sid}  ({len(np.unique(lab[lab >= 0]))} parts)"
              for sid, lab in zip(shown, cleaned, strict=True)],
-            out / "coseg.png", n_labels=G,
+            out / "coseg.png", n_labels=G, names=run["part_names"] or None,
             suptitle=f"co-segmentation: {G} parts over {len(run['all_ids'])} shapes "
                      f"({method}, threshold {threshold:g}, smoothness {smoothness:g})",
         )

@@ -4,7 +4,9 @@ Matplotlib's Agg canvas only: no ``pyplot``, no global state, no display needed,
 worker threads.  Meshes are drawn as ``mpl_toolkits.mplot3d`` ``Poly3DCollection`` with a
 simple Lambert shading; meshes with more than ``max_faces`` faces are drawn from a seeded
 random subset of their faces (highlighted faces first; edges drawn in the face colour close
-the pin holes), so a gallery renders in seconds.
+the pin holes), so a gallery renders in seconds.  Galleries of labels and colour fields
+(:func:`label_figure`, :func:`render_colours`) draw every face up to ``FULL_FACES`` per mesh
+(beyond it a per-part subsample that keeps every part).
 
 The synthetic collections are +Y up; the view looks at the front-left from above.
 """
@@ -18,13 +20,19 @@ import numpy as np
 from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.patches import Patch
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from ..errors import InputError
 
-__all__ = ["MAX_FACES", "draw_faces", "render_gallery", "scatter_plot"]
+__all__ = ["FULL_FACES", "MAX_FACES", "draw_faces", "label_figure", "label_palette",
+           "render_colours", "render_gallery", "scatter_plot", "subsample_parts"]
 
 MAX_FACES = 4000
+#: Faces per mesh that label and colour galleries draw in full (a per-part subsample above).
+FULL_FACES = 50_000
+#: Faces every part keeps at least when a labelled mesh is subsampled.
+MIN_PART_FACES = 200
 _BASE = np.array([0.72, 0.74, 0.78])
 _HIGHLIGHT = np.array([0.90, 0.33, 0.10])
 _LIGHT = np.array([0.35, 0.8, 0.5]) / np.linalg.norm([0.35, 0.8, 0.5])
@@ -103,8 +111,9 @@ def draw_faces(ax, V, F, keep, colors, *, elev: float = 20.0, azim: float = -60.
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     shade = 0.35 + 0.65 * np.abs(n @ _LIGHT)  # two-sided Lambert
     col = np.clip(np.asarray(colors, dtype=float) * shade[:, None], 0, 1)
-    # Edges in the face colour close the pin holes a face subsample leaves.
-    lw = 0.0 if len(keep) == n_all else 0.6
+    # Edges in the face colour close the pin holes a face subsample leaves, and the
+    # anti-aliasing seams between the faces of a full mesh (thinner).
+    lw = 0.25 if len(keep) == n_all else 0.6
     pc = Poly3DCollection(tri, facecolors=col, edgecolors=col if lw else "none", linewidths=lw)
     ax.add_collection3d(pc)
     lo, hi = P.min(axis=0), P.max(axis=0)
@@ -263,3 +272,146 @@ def _save(fig, path) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(p, format="png")
     return p
+
+
+def label_palette(n: int) -> np.ndarray:
+    """(max(n, 1), 3) RGB: tab10 for up to 10 labels, else tab20 (cycled)."""
+    cmap = colormaps["tab10" if n <= 10 else "tab20"]
+    return np.array([cmap(k % cmap.N)[:3] for k in range(max(int(n), 1))])
+
+
+def subsample_parts(labels, max_faces: int, seed: int = 0) -> np.ndarray:
+    """Face indices to draw of a labelled mesh: all of them up to ``max_faces``, else a
+    seeded subsample of each label in proportion to its size, every label keeping at least
+    ``min(its faces, MIN_PART_FACES)`` (small parts do not vanish)."""
+    lab = np.asarray(labels).ravel()
+    n = lab.size
+    if n <= max_faces:
+        return np.arange(n)
+    rng = np.random.default_rng(seed)
+    keep = []
+    for u in np.unique(lab):
+        idx = np.flatnonzero(lab == u)
+        q = max(min(idx.size, MIN_PART_FACES), int(round(max_faces * idx.size / n)))
+        keep.append(idx if q >= idx.size else rng.choice(idx, q, replace=False))
+    return np.sort(np.concatenate(keep))
+
+
+def _face_gallery(arrays, faces, titles, *, ncols, panel: float, dpi: int, suptitle,
+                  legend_rows: int = 0, elev: float = 20.0, azim: float = -60.0):
+    """A Figure with one 3-D panel per mesh: ``faces[k] = (keep, colours)`` of mesh k;
+    ``legend_rows`` rows of room kept under the panels for a figure legend."""
+    n = len(arrays)
+    nrows = (n + ncols - 1) // ncols
+    head = 0.5 if suptitle else 0.0  # inches above the panels for the title
+    foot = 0.22 * legend_rows + (0.1 if legend_rows else 0.0)
+    height = panel * nrows + head + foot
+    fig = _figure(panel * ncols, height, dpi)
+    for k, ((V, F), (keep, col), title) in enumerate(zip(arrays, faces, titles, strict=True)):
+        ax = fig.add_subplot(nrows, ncols, k + 1, projection="3d")
+        draw_faces(ax, V, F, keep, col, elev=elev, azim=azim)
+        ax.set_title(str(title), fontsize=8)
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=10)
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01 + foot / height,
+                        top=1 - (head + 0.25) / height,
+                        wspace=0.02, hspace=0.12)
+    return fig
+
+
+def _label_name(names, k: int) -> str:
+    if k < 0:
+        return "unlabelled"
+    if names:
+        for key in (k, str(k)):
+            if key in names:
+                return str(names[key])
+    return f"part {k}"
+
+
+def label_figure(meshes, labels, titles, *, n_labels: int, names=None,
+                 ncols: int | None = None, suptitle: str | None = None, panel: float = 2.6,
+                 dpi: int = 100, max_faces: int = FULL_FACES, seed: int = 0,
+                 legend: bool = True) -> Figure:
+    """The Figure of :func:`fmapflow.apps.coseg_io.render_labels`: meshes with every face
+    coloured by its label (-1: grey) and a legend of the labels shown, named by ``names``
+    (``{label: name}``, int or str keys; ``part k`` for labels without a name)."""
+    meshes = list(meshes)
+    if not meshes:
+        raise InputError("render_labels: no meshes")
+    if isinstance(max_faces, bool) or int(max_faces) < 1:
+        raise InputError(f"max_faces must be a positive integer, got {max_faces!r}")
+    pal = label_palette(n_labels)
+    arrays, faces, shown = [], [], set()
+    for k, (mesh, lab, title) in enumerate(zip(meshes, labels, titles, strict=True)):
+        V, F = _mesh_arrays(mesh)
+        lab = np.asarray(lab, dtype=np.int64)
+        if lab.shape != (len(F),):
+            raise InputError(f"{title}: {lab.size} labels for {len(F)} faces")
+        keep = subsample_parts(lab, int(max_faces), seed + k)
+        lk = lab[keep]
+        col = np.where((lk >= 0)[:, None], pal[np.clip(lk, 0, len(pal) - 1)], _BASE)
+        arrays.append((V, F))
+        faces.append((keep, col))
+        shown.update(int(x) for x in np.unique(lab))
+    n = len(meshes)
+    ncols = min(n, 4) if ncols is None else max(1, min(int(ncols), n))
+    order = sorted(x for x in shown if x >= 0) + ([-1] if -1 in shown else [])
+    per_row = max(1, min(len(order), 2 * ncols))
+    rows = (len(order) + per_row - 1) // per_row if legend and order else 0
+    fig = _face_gallery(arrays, faces, titles, ncols=ncols, panel=panel, dpi=dpi,
+                        suptitle=suptitle, legend_rows=rows)
+    if rows:
+        handles = [Patch(facecolor=_BASE if x < 0 else pal[min(x, len(pal) - 1)],
+                         edgecolor="none", label=_label_name(names, x)) for x in order]
+        fig.legend(handles=handles, loc="lower center", ncol=per_row, fontsize=8,
+                   frameon=False, handlelength=1.2, columnspacing=1.2,
+                   bbox_to_anchor=(0.5, 0.0))
+    return fig
+
+
+def _face_colours(col, V, F, title) -> np.ndarray:
+    """Per-face RGB from per-vertex (mean of the corners) or per-face colours; NaN: grey."""
+    col = np.asarray(col, dtype=float)
+    if col.ndim != 2 or col.shape[1] != 3 or len(col) not in (len(V), len(F)):
+        raise InputError(f"{title}: colours of shape {col.shape} for {len(V)} vertices and "
+                         f"{len(F)} faces (need (n, 3) per vertex or per face)")
+    fc = col[F].mean(axis=1) if len(col) == len(V) and len(V) != len(F) else col
+    return np.clip(np.where(np.isfinite(fc), fc, _BASE), 0.0, 1.0)
+
+
+def render_colours(meshes: Sequence, colours: Sequence, titles: Sequence[str],
+                   path: str | Path, *, ncols: int | None = None, suptitle: str | None = None,
+                   panel: float = 2.6, dpi: int = 100, max_faces: int = FULL_FACES,
+                   seed: int = 0) -> Path:
+    """A gallery of meshes coloured by RGB fields (in [0, 1]; NaN: grey) into a PNG.
+
+    Parameters
+    ----------
+    meshes : sequence
+        Shapes, trimesh meshes, ``{"vertices", "faces"}`` dicts or ``(V, F)`` pairs.
+    colours : sequence of array_like, each (n_vertices, 3) or (n_faces, 3)
+        Per-vertex colours (a face gets the mean of its corners) or per-face colours.
+    titles : sequence of str
+    path : str or Path
+        PNG to write (parent folders created).
+    max_faces : int
+        Faces drawn per mesh in full (a seeded subsample beyond).
+    """
+    meshes = list(meshes)
+    if not meshes:
+        raise InputError("render_colours: no meshes")
+    if isinstance(max_faces, bool) or int(max_faces) < 1:
+        raise InputError(f"max_faces must be a positive integer, got {max_faces!r}")
+    arrays, faces = [], []
+    for k, (mesh, col, title) in enumerate(zip(meshes, colours, titles, strict=True)):
+        V, F = _mesh_arrays(mesh)
+        fc = _face_colours(col, V, F, title)
+        keep = _subsample(len(F), None, int(max_faces), seed + k)
+        arrays.append((V, F))
+        faces.append((keep, fc[keep]))
+    n = len(meshes)
+    ncols = min(n, 5) if ncols is None else max(1, min(int(ncols), n))
+    fig = _face_gallery(arrays, faces, titles, ncols=ncols, panel=panel, dpi=dpi,
+                        suptitle=suptitle)
+    return _save(fig, path)

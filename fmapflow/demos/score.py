@@ -17,7 +17,7 @@ import numpy as np
 from ..evaluation.metrics import kim_curve
 from ..maps.correspondence import least_squares_map
 from ..maps.functional import point_correspondences
-from ..maps.initial import match_samples, prepare_matching
+from ..maps.initial import dense_maps, match_samples, prepare_matching
 from ..maps.pointmap import fmap_to_pointmap
 from ..synth.chairs import true_correspondence
 from ..synth.collection import load_truth
@@ -88,6 +88,7 @@ def score_generated(
         errs: dict[str, list[np.ndarray]] = {"network": []}
         if baseline:
             errs["pairwise (1)"] = []
+            errs["match"] = []
         for si, ti in pairs:
             S, T = shape_info(si), shape_info(ti)
             true = true_correspondence(S["truth"], T["truth"])
@@ -106,9 +107,16 @@ def score_generated(
                 C, D = point_correspondences(S["basis"], T["basis"], S["samples"],
                                              np.asarray(img), missing="drop")
                 maps["pairwise (1)"] = least_squares_map(C, D)
+                # the matcher's own dense map (fmapflow match): what the network starts from
+                maps["match"] = dense_maps(md, np.array([[0, 1]]), vertices=[rows])[0]
             for name, X in maps.items():
-                pred = fmap_to_pointmap(X, S["basis"].evecs[rows], T["basis"].evecs,
-                                        method="nn")
+                if name == "match":
+                    pred = X
+                    if (pred < 0).any():  # no map: count as maximally wrong
+                        pred = np.where(pred < 0, 0, pred)
+                else:
+                    pred = fmap_to_pointmap(X, S["basis"].evecs[rows], T["basis"].evecs,
+                                            method="nn")
                 pv = T["vids"][pred]
                 e = np.linalg.norm(tgt.vertices[tgt.map_vertex_ids(pv)]
                                    - tgt.vertices[tgt.map_vertex_ids(tv)], axis=1)

@@ -22,7 +22,7 @@ from ..geometry.descriptors import d2_descriptor
 from ..log import get_logger
 from ..maps.correspondence import read_point_correspondences
 from ..maps.functional import point_correspondences
-from ..maps.initial import match_samples, prepare_matching
+from ..maps.initial import dense_maps, match_samples, prepare_matching
 from ..maps.matcher import Matcher
 from ..maps.probe import AUTO
 from ..maps.registry import ShapeFacts, get_matcher
@@ -243,10 +243,14 @@ def _correspondences(store: RunStore, node: str, m: _Members, cfg: Config):
     else:
         matched = []
     found = {tuple(p): np.asarray(x) for p, x in zip(todo, matched, strict=True)}
+    pulled = _pullbacks(m, match_data, todo) if cfg.initial == "dense" and len(todo) else {}
     t_match = time.perf_counter() - t1
     Cs, Ds = [], []
+    K = cfg.basis_size
     for i, j in map(tuple, pairs):
-        if (i, j) in user:
+        if (i, j) in pulled:
+            C, D = np.eye(K), pulled[(i, j)]
+        elif (i, j) in user:
             # the user's points have no counterpart where they say so: "maps to zero"
             src, dst = user[(i, j)]
             C, D = point_correspondences(m.bases[i], m.bases[j], src, dst, missing="zero")
@@ -264,6 +268,23 @@ def _correspondences(store: RunStore, node: str, m: _Members, cfg: Config):
     stats = {"pairs": int(len(pairs)), "user_pairs": len(user),
              "dropped": float(np.mean(np.asarray(matches) < 0)), "match_seconds": t_match}
     return corr, match_data, stats
+
+
+def _pullbacks(m: _Members, match_data, todo: np.ndarray) -> dict[tuple[int, int], np.ndarray]:
+    """``X_ij = Phi_j^T M_j Phi_i[T_ji]`` (K, K) for every pair of ``todo``: the matcher's
+    dense map ``T_ji`` of every vertex of j to shape i, pulled back into the reduced bases
+    (the least-squares functional map of all vertices, mass-weighted)."""
+    rev = np.ascontiguousarray(todo[:, ::-1])
+    maps = dict(zip(map(tuple, rev.tolist()), dense_maps(match_data, rev), strict=True))
+    mass = [vertex_mass(s, b) for s, b in zip(m.shapes, m.bases, strict=True)]
+    out = {}
+    for i, j in map(tuple, todo.tolist()):
+        T = maps[(j, i)]
+        Pi = np.asarray(m.bases[i].evecs[: m.bases[i].n_vertices])
+        Pj = np.asarray(m.bases[j].evecs[: m.bases[j].n_vertices])
+        img = np.where((T >= 0)[:, None], Pi[np.maximum(T, 0)], 0.0)
+        out[(i, j)] = Pj.T @ (mass[j][:, None] * img)
+    return out
 
 
 # -- representatives ------------------------------------------------------------------------

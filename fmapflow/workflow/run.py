@@ -16,6 +16,7 @@ verified, so rerunning the same command resumes a crashed or killed run.
 from __future__ import annotations
 
 import contextlib
+import logging
 import multiprocessing
 import os
 import sys
@@ -28,6 +29,8 @@ from typing import Any
 
 import numpy as np
 from distributed import Client, LocalCluster, as_completed
+from tqdm import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
 
 from ..config import Config
 from ..errors import FmapflowError, InputError
@@ -40,6 +43,7 @@ from ..network.grouping import levels_for
 from ..network.hierarchy import Hierarchy, plan_hierarchy
 from . import tasks
 from .access import task_nodes
+from .clusters import cluster_client
 from .lock import store_lock
 from .schema import SHAPES, level_path, network_path
 from .store import RunStore
@@ -51,6 +55,7 @@ log = get_logger("fmapflow.workflow.run")
 
 SCAN_BATCH = 32  # shapes per scan task (~0.1 s each: tasks of a few seconds)
 RETRIES = 2  # transient failures (a worker lost mid-task is rescheduled anyway)
+SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"  # connect()'s default scheduler (DaskJob pods)
 
 
 def _main_script() -> str | None:
@@ -86,8 +91,9 @@ def connect(
     scheduler_file: str | None = None,
     memory_limit: str | None = None,
     dashboard: str | None = "127.0.0.1:8787",
+    cluster: Any = None,
 ) -> Iterator[Any]:
-    """A Dask client: to an existing scheduler, or to an embedded ``LocalCluster``.
+    """A Dask client: to an existing scheduler, batch jobs, or an embedded ``LocalCluster``.
 
     Parameters
     ----------
@@ -103,10 +109,29 @@ def connect(
     dashboard : str, optional
         Dashboard address of the embedded cluster (default 127.0.0.1:8787; another free
         port is used if that one is taken; None disables it).
+    cluster : dict or Cluster, optional
+        Batch jobs: the keywords of :func:`fmapflow.workflow.clusters.make_cluster`
+        (``{"kind": "slurm", "jobs": 8, "cores": 16, "memory": "32GiB", "walltime":
+        "04:00:00"}``), the cluster made, scaled to ``jobs`` and closed (jobs cancelled) at
+        the end; or a Dask cluster object of yours, used as it is and not closed.
+
+    With none of ``scheduler``, ``scheduler_file``, ``cluster``, ``workers``, the scheduler
+    named by ``$DASK_SCHEDULER_ADDRESS`` is used when that is set (a Dask Operator DaskJob
+    sets it in its job pod); else a LocalCluster starts.
     """
     quiet_dask()
     if scheduler and scheduler_file:
         raise InputError("give --scheduler or --scheduler-file, not both")
+    if cluster is not None:
+        if scheduler or scheduler_file or workers:
+            raise InputError("give --cluster or one of --scheduler, --scheduler-file, "
+                             "--workers, not both")
+        with cluster_client(cluster, dashboard) as client:
+            yield client
+        return
+    if not (scheduler or scheduler_file or workers) and os.environ.get(SCHEDULER_ENV):
+        scheduler = os.environ[SCHEDULER_ENV]
+        log.info("scheduler from $%s: %s", SCHEDULER_ENV, scheduler)
     if scheduler or scheduler_file:
         if scheduler_file and not Path(scheduler_file).is_file():
             raise InputError(f"{scheduler_file}: scheduler file not found")
@@ -158,16 +183,60 @@ def connect(
         yield client
 
 
-class _Progress:
-    """Progress lines in the log: per stage done/total, throttled."""
+PROGRESS_ENV = "FMAPFLOW_PROGRESS"  # 0 / 1: force the live bars off / on
 
-    def __init__(self, totals: dict[str, int], every: float = 5.0):
+
+def _show_bars(progress: bool | None) -> bool:
+    """Whether to draw live bars: ``progress`` if given, else ``$FMAPFLOW_PROGRESS`` (0/1),
+    else when stderr is a terminal and the progress lines would be logged (not ``-q``)."""
+    if progress is not None:
+        return bool(progress)
+    env = os.environ.get(PROGRESS_ENV, "").strip().lower()
+    if env in ("0", "false", "no", "off"):
+        return False
+    if env in ("1", "true", "yes", "on"):
+        return True
+    try:
+        tty = sys.stderr.isatty()
+    except (AttributeError, ValueError):  # replaced or closed stderr
+        tty = False
+    return tty and log.isEnabledFor(logging.INFO)
+
+
+class _Progress:
+    """Progress per stage (done/total): throttled log lines, or with ``bars`` one live tqdm
+    bar per stage on stderr (the log lines then go above the bars, the throttled ones are
+    left out)."""
+
+    def __init__(self, totals: dict[str, int], every: float = 5.0, *, bars: bool = False):
         self.totals = totals
         self.done = dict.fromkeys(totals, 0)
         self.skipped = dict.fromkeys(totals, 0)
         self.every = every
         self.t0 = self.last = time.perf_counter()
         self.last_done: dict[str, float] = {}
+        self.bars: dict[str, Any] = {}
+        if bars:
+            width = max(map(len, totals), default=0)
+            self.bars = {s: tqdm(total=n, desc=s.ljust(width), position=k, unit="task",
+                                 file=sys.stderr, dynamic_ncols=True, leave=True)
+                         for k, (s, n) in enumerate(totals.items())}
+
+    def track(self, futures: Any) -> Iterator[Any]:
+        """Iterate ``futures`` (``as_completed``); with bars, log records are written above
+        them meanwhile, and the bars are closed when the loop ends (also on an error)."""
+        if not self.bars:
+            yield from futures
+            return
+        try:
+            with logging_redirect_tqdm():
+                yield from futures
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        for b in self.bars.values():  # top first: the final bars stay, in stage order
+            b.close()
 
     def update(self, stage: str, skipped: bool) -> None:
         self.last_done[stage] = time.perf_counter() - self.t0
@@ -175,6 +244,15 @@ class _Progress:
         self.skipped[stage] += bool(skipped)
         now = time.perf_counter()
         finished = self.done[stage] == self.totals[stage]
+        if self.bars:
+            bar = self.bars[stage]
+            if self.skipped[stage]:
+                bar.set_postfix_str(f"{self.skipped[stage]} already done", refresh=False)
+            bar.update(1)
+            if finished:
+                log.info("stage %s finished (%d computed, %d already done)", stage,
+                         self.done[stage] - self.skipped[stage], self.skipped[stage])
+            return
         if finished or now - self.last >= self.every:
             self.last = now
             parts = [f"{s} {self.done[s]}/{self.totals[s]}" for s in self.totals]
@@ -207,7 +285,8 @@ def _resolve(client, store: RunStore, cfg: Config, d2: np.ndarray,
     return replace(cfg, levels=levels, matcher=res["matcher"])
 
 
-def _scan(client, store: RunStore, ids: list[str], paths: list[str], cfg: Config) -> None:
+def _scan(client, store: RunStore, ids: list[str], paths: list[str], cfg: Config, *,
+          bars: bool = False) -> None:
     """Stage 0 (skipped when the store has it): load, validate, D2."""
     if "shapes" in store.meta:
         log.info("scan: already done (%d shapes, %d set aside)", len(store.meta["shapes"]["ids"]),
@@ -218,9 +297,9 @@ def _scan(client, store: RunStore, ids: list[str], paths: list[str], cfg: Config
     cfgd = asdict(cfg)
     futs = [client.submit(tasks.scan_batch, b, cfgd, retries=RETRIES, pure=False,
                           key=f"scan-{k}-{uuid.uuid4().hex[:8]}") for k, b in enumerate(batches)]
-    prog = _Progress({"scan": len(futs)})
+    prog = _Progress({"scan": len(futs)}, bars=bars)
     results: dict[str, dict] = {}
-    for fut in as_completed(futs):
+    for fut in prog.track(as_completed(futs)):
         for r in fut.result():
             results[r["id"]] = r
         prog.update("scan", False)
@@ -278,8 +357,10 @@ def run_collection(
     workers: int | None = None,
     scheduler: str | None = None,
     scheduler_file: str | None = None,
+    cluster: Any = None,
     overwrite: bool = False,
     wait: bool = False,
+    progress: bool | None = None,
 ) -> dict[str, Any]:
     """Compute the consistent map network of a collection into a store (resumable).
 
@@ -294,12 +375,16 @@ def run_collection(
         Paper defaults if omitted; ``levels=None`` chooses the depth from the size.
     client : distributed.Client, optional
         Use this client; otherwise :func:`connect` with ``workers`` / ``scheduler`` /
-        ``scheduler_file``.
+        ``scheduler_file`` / ``cluster`` (batch jobs, see there).
     overwrite : bool
         Delete an existing store and start again.
     wait : bool
         When another run holds the store's lock (``STORE/.fmapflow.lock``, see
         :mod:`fmapflow.workflow.lock`), wait for it to finish instead of raising.
+    progress : bool, optional
+        Live progress bars per stage on stderr (True) or throttled progress lines in the
+        log (False); default (None): ``$FMAPFLOW_PROGRESS`` (0 / 1) if set, else bars when
+        stderr is a terminal and INFO records of ``fmapflow`` are logged.
 
     Returns
     -------
@@ -352,17 +437,19 @@ def run_collection(
     with store_lock(store, wait=wait):  # released on return, error and Ctrl-C
         st = RunStore.create(store, config=cfg, inputs={"ids": ids, "paths": paths},
                              overwrite=overwrite)
+        bars = _show_bars(progress)
         if client is None:
             with connect(workers=workers, scheduler=scheduler,
-                         scheduler_file=scheduler_file) as c:
-                return _run(c, st, ids, paths, cfg)
-        return _run(client, st, ids, paths, cfg)
+                         scheduler_file=scheduler_file, cluster=cluster) as c:
+                return _run(c, st, ids, paths, cfg, bars=bars)
+        return _run(client, st, ids, paths, cfg, bars=bars)
 
 
-def _run(client, st: RunStore, ids, paths, cfg: Config) -> dict[str, Any]:
+def _run(client, st: RunStore, ids, paths, cfg: Config, *,
+         bars: bool = False) -> dict[str, Any]:
     t0 = time.perf_counter()
     store_path = str(st.path)
-    _scan(client, st, ids, paths, cfg)
+    _scan(client, st, ids, paths, cfg, bars=bars)
     rcfg, h = _plan(client, st, cfg)
     # nodes with a marker that fail the cheap check (file sizes) are said up front; the
     # tasks' full check (digests) reports the others in their results
@@ -408,11 +495,12 @@ def _run(client, st: RunStore, ids, paths, cfg: Config) -> dict[str, Any]:
         shapes = list(range(b * COMPOSE_BATCH, min(n, (b + 1) * COMPOSE_BATCH)))
         submit("compose", tasks.compose_batch, store_path, b, shapes, top, key=f"compose-{b}")
     stages = list(dict.fromkeys(stage_of.values()))
-    prog = _Progress({s: sum(1 for v in stage_of.values() if v == s) for s in stages})
+    prog = _Progress({s: sum(1 for v in stage_of.values() if v == s) for s in stages},
+                     bars=bars)
     results: list[dict] = []
     errors: list[dict] = []
     timeline: list[list] = []  # [stage, worker, finished at (s after submission), task s]
-    for fut in as_completed(futs):
+    for fut in prog.track(as_completed(futs)):
         stage = stage_of[fut.key]
         if fut.status == "error":
             exc = fut.exception()

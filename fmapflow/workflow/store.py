@@ -187,8 +187,11 @@ class RunStore:
 
     def check_matches(self, config: Config, inputs: dict[str, Any]) -> None:
         """Refuse to resume with another configuration or other input files."""
-        old = self.meta.get("config", {})
         new = json.loads(config.to_json())
+        # a field added after the store was made counts as its default there
+        defaults = json.loads(type(config)().to_json())
+        old = {**{k: v for k, v in defaults.items() if k not in self.meta.get("config", {})},
+               **self.meta.get("config", {})}
         diff = [f"{k}: {old.get(k)!r} in the store, {new.get(k)!r} now"
                 for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
         if diff:

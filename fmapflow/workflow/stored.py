@@ -30,6 +30,7 @@ from ..geometry.mesh import read_trimesh
 from ..maps.pairwise import match_shapes
 from ..maps.pointmap import fmap_to_pointmap
 from ..network.mapnet import MapNetwork
+from .plainfiles import pair_stem, write_plain_npz, write_pointmap_csv
 from .schema import APP_CACHE, level_path, network_path
 from .store import RunStore
 
@@ -142,6 +143,7 @@ class StoredNetwork:
         self.store = store if isinstance(store, RunStore) else RunStore(store)
         self._verify = verify
         self._located: dict[str, tuple[int, int, int]] = {}
+        self._file_vertices: dict[str, int] = {}
 
     def __repr__(self) -> str:
         return f"<StoredNetwork {self.path} ({len(self.ids)} shapes)>"
@@ -380,6 +382,114 @@ class StoredNetwork:
         out = np.full(int(src_ids.max()) + 1, -1, dtype=np.int64)
         out[src_ids] = self.transfer(source, target, src_ids)
         return out
+
+    # -- fields and plain files (fmapflow export) ------------------------------------------
+    def file_vertex_count(self, shape_id: str) -> int:
+        """Vertices of the shape's input file (those removed by cleaning included)."""
+        sid = str(shape_id)
+        if sid not in self._file_vertices:
+            top = int(self.vertex_ids(sid).max()) + 1
+            try:
+                n = len(read_trimesh(self.shape_path(sid)).vertices)
+            except FmapflowError:  # the file moved since the run: the store tells its ids
+                n = top
+            self._file_vertices[sid] = max(n, top)
+        return self._file_vertices[sid]
+
+    def _mass(self, shape_id: str, basis: StoredBasis) -> np.ndarray:
+        if basis.mass is not None:
+            return np.asarray(basis.mass, dtype=np.float64)
+        shape = self.mesh(shape_id, check=True)  # a version-1 store: lumped vertex areas
+        a = np.bincount(np.asarray(shape.faces).ravel(), minlength=shape.n_vertices,
+                        weights=np.repeat(np.asarray(shape.face_areas) / 3.0, 3))
+        return a / a.sum()
+
+    def transfer_field(self, source: str, target: str, values) -> np.ndarray:
+        """A function on the source's vertices carried to the target through the network.
+
+        ``f_t = Phi_t X_st Phi_s^+ f_s`` with ``Phi_s^+ = Phi_s^T diag(mass)``: the
+        least-squares coefficients of ``f_s`` in the source's (mass-orthonormal) basis,
+        mapped by the functional map, evaluated at the target's vertices.  What of ``f_s``
+        lies outside the K-dimensional basis is lost: ``transfer_field(s, s, f)`` is the
+        projection ``Phi_s Phi_s^+ f`` of f.
+
+        Parameters
+        ----------
+        source, target : str
+            Shape ids.
+        values : array_like, shape (n,) or (n, C)
+            One value (or row of C channels) per source file vertex, in file order (n the
+            file's vertex count, or ``len(pointwise_map(...))``); rows of vertices removed
+            by cleaning are ignored.
+
+        Returns
+        -------
+        ndarray of float64, shape (target file vertices,) or (target file vertices, C)
+            NaN at target vertices removed by cleaning.
+        """
+        f = np.asarray(values, dtype=np.float64)
+        if f.ndim not in (1, 2):
+            raise InputError(f"values must be 1-D or 2-D (one row per vertex), got {f.shape}")
+        X = self.functional_map(source, target)
+        src, dst = self.vertex_ids(source), self.vertex_ids(target)
+        n_src = self.file_vertex_count(source)
+        if not int(src.max()) + 1 <= len(f) <= n_src:
+            raise InputError(f"source {source!r}: {len(f)} values for its {n_src} file "
+                             "vertices (one per file vertex, in file order)")
+        rows = f[src].reshape(len(src), -1)
+        if not np.all(np.isfinite(rows)):
+            raise InputError(f"source {source!r}: the values hold NaN or inf")
+        bs, bt = self.basis(source), self.basis(target)
+        coef = bs.evecs.T @ (self._mass(source, bs)[:, None] * rows)  # Phi_s^+ f_s (K, C)
+        out = np.full((self.file_vertex_count(target), rows.shape[1]), np.nan)
+        out[dst] = bt.evecs @ (X @ coef)
+        return out[:, 0] if f.ndim == 1 else out
+
+    def colour_field(self, template: str) -> np.ndarray:
+        """A smooth colour per file vertex of ``template``: its position normalized to the
+        bounding box of the kept vertices, xyz -> RGB in [0, 1] (n file vertices, 3)."""
+        V = np.asarray(read_trimesh(self.shape_path(template)).vertices, dtype=np.float64)
+        kept = V[self.vertex_ids(template)]
+        lo, hi = kept.min(axis=0), kept.max(axis=0)
+        rgb = (V - lo) / np.maximum(hi - lo, 1e-12)
+        out = np.full((self.file_vertex_count(template), 3), np.nan)
+        out[: len(V)] = np.clip(rgb, 0.0, 1.0)
+        return out
+
+    def export_pair(self, source: str, target: str, out: str | Path) -> dict[str, Path]:
+        """Write ``out/maps/<source>__<target>.npz`` and ``.csv``.
+
+        The NPZ (plain arrays, ``numpy.load(..., allow_pickle=False)``): ``pointmap``
+        (int64, target file vertex id per source file vertex, -1 for removed vertices:
+        :meth:`pointwise_map`), ``fmap`` (K, K: :meth:`functional_map`), ``source`` /
+        ``target`` (0-d str: the ids) and ``source_vertices`` / ``target_vertices`` (file
+        vertex counts).  The CSV: ``source_vertex,target_vertex``, one row per source file
+        vertex.  Returns ``{"npz": path, "csv": path}``.
+        """
+        source, target = str(source), str(target)
+        n_src = self.file_vertex_count(source)
+        pm = np.full(n_src, -1, dtype=np.int64)
+        part = self.pointwise_map(source, target)
+        pm[: len(part)] = part
+        stem = Path(out) / "maps" / pair_stem(source, target)
+        npz = write_plain_npz(stem.with_name(stem.name + ".npz"), {
+            "pointmap": pm, "fmap": np.asarray(self.functional_map(source, target)),
+            "source": np.array(source), "target": np.array(target),
+            "source_vertices": np.int64(n_src),
+            "target_vertices": np.int64(self.file_vertex_count(target))})
+        return {"npz": npz, "csv": write_pointmap_csv(stem.with_name(stem.name + ".csv"), pm)}
+
+    def export_shape(self, shape_id: str, out: str | Path) -> Path:
+        """Write ``out/shapes/<id>.npz`` (plain arrays): ``evecs`` (float32, n x K, as
+        stored), ``evals``, ``mass``, ``vertex_ids`` (file vertex id of every row),
+        ``latent`` (``Y_i``, L x K), ``id`` (0-d str) and ``file_vertices``."""
+        sid = str(shape_id)
+        b = self.basis(sid)
+        return write_plain_npz(Path(out) / "shapes" / f"{sid}.npz", {
+            "evecs": b.evecs.astype(np.float32), "evals": np.asarray(b.evals),
+            "mass": self._mass(sid, b), "vertex_ids": np.asarray(self.vertex_ids(sid)),
+            "latent": self.latent(sid), "id": np.array(sid),
+            "file_vertices": np.int64(self.file_vertex_count(sid))})
 
 
 def open_store(path: str | Path, *, verify: bool = False) -> StoredNetwork:

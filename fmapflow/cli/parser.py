@@ -1,35 +1,29 @@
-"""The ``fmapflow`` command line: thin wrappers around the Python API.
-
-Every subcommand parses its options, calls one library function and logs what it did.
-Run ``fmapflow <command> --help`` for the options of each command.
-"""
+"""The ``fmapflow`` argument parser: one builder per command (options, help texts)."""
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import sys
-from pathlib import Path
 
-from . import __version__
-from .apps import explore
-from .apps.coseg_io import write_cosegmentation
-from .config import LATENT_GRAPHS, Config
-from .demos import run_demo, run_main_demo
-from .errors import FmapflowError, InputError
-from .geometry import load_shape
-from .log import configure, get_logger
-from .maps.pairwise import match_shapes
-from .maps.registry import MATCHERS
-from .network.data import load_correspondences
-from .network.solve import solve_network
-from .synth.collection import write_collection
-from .workflow.access import run_status
-from .workflow.run import run_collection
-from .workflow.stored import open_store
+from .. import __version__
+from ..config import INITIAL_MAPS, LATENT_GRAPHS
+from ..log import get_logger
+from ..maps.registry import MATCHERS
+from .commands import (
+    _D,
+    _cmd_coseg,
+    _cmd_demo,
+    _cmd_explore,
+    _cmd_export,
+    _cmd_generate,
+    _cmd_match,
+    _cmd_run,
+    _cmd_solve,
+    _cmd_status,
+    _cmd_transfer,
+)
 
 log = get_logger("fmapflow.cli")
+
 
 DESCRIPTION = """\
 fmapflow: consistent functional map networks for large heterogeneous shape collections
@@ -49,235 +43,9 @@ Typical use:
                                           (shape differences: retrieval, interpolation,
                                           classification; paper section 5.2)
   fmapflow coseg --store out/chairs.zarr --out out/coseg   (co-segmentation, section 5.1)
+  fmapflow export --store out/chairs.zarr --out out/export --to 17 --ply
+                                          (point maps, bases, coloured meshes as files)
 """
-
-
-def _cmd_generate(args: argparse.Namespace) -> int:
-    summary = write_collection(
-        args.out, family=args.family, count=args.count, seed=args.seed, start=args.start,
-        overwrite=args.overwrite,
-    )
-    log.info("collection in %s: %s", args.out, summary)
-    return 0
-
-
-def _cmd_solve(args: argparse.Namespace) -> int:
-    corr = load_correspondences(args.input)
-    log.info(
-        "%s: %d shapes, %d ordered pairs, K=%d, m=%d", args.input, corr.n_shapes,
-        corr.n_pairs, corr.K, corr.C.shape[2],
-    )
-    net, report = solve_network(
-        corr, lam=args.lam, method=args.method, sigma_cut=args.sigma_cut, mu=args.mu
-    )
-    net.save(args.out)
-    log.info("wrote %s (latent dimension %d)", args.out, net.latent_dim)
-    if args.report:
-        Path(args.report).write_text(json.dumps(report, indent=2))
-    return 0
-
-
-def _cmd_demo(args: argparse.Namespace) -> int:
-    if args.oracle:
-        summary = run_demo(
-            args.out, count=args.count or 20, seed=args.seed, outlier_fraction=args.outliers,
-            basis_size=args.basis_size, samples=args.samples,
-        )
-    else:
-        summary = run_main_demo(args.out, count=args.count or 120, workers=args.workers,
-                                seed=args.seed)
-    print(json.dumps(summary, indent=2))
-    return 0
-
-
-def _D(name: str):
-    """The default of a :class:`~fmapflow.config.Config` field: defaults live there only."""
-    return Config.default(name)
-
-
-def _config_from(args: argparse.Namespace) -> Config:
-    return Config(
-        basis_size=args.basis_size, samples=args.samples, group_size=args.group_size,
-        basis_points=args.basis_points or None, interlatent_pairs=args.interlatent_pairs,
-        levels=args.levels, matcher=args.matcher,
-        latent_graph=args.latent_graph, latent_knn=args.latent_knn, pair_knn=args.pair_knn,
-        correspondences=args.correspondences, seed=args.seed,
-    )
-
-
-def _cmd_run(args: argparse.Namespace) -> int:
-    summary = run_collection(
-        args.input, args.store, config=_config_from(args), workers=args.workers,
-        scheduler=args.scheduler, scheduler_file=args.scheduler_file,
-        overwrite=args.overwrite, wait=args.wait,
-    )
-    if args.summary:
-        Path(args.summary).write_text(json.dumps(summary, indent=2))
-    for f in summary["set_aside"]:
-        log.warning("set aside %s (%s): %s", f["id"], f.get("path", "?"), f["reason"])
-    log.info("network of %d shapes (latent dimension %s, %d levels) in %s",
-             summary["n_shapes"], summary["latent_dim"], summary["levels"], args.store)
-    return 0
-
-
-def _cmd_status(args: argparse.Namespace) -> int:
-    st = run_status(args.store, verify=args.verify)
-    if args.json:
-        print(json.dumps(st, indent=2))
-        return 0 if st["finished"] else 3
-    print(f"store    {st['store']} (created {st['created']})")
-    print(f"inputs   {st['inputs']} shape files, {st.get('shapes', '?')} usable")
-    if "levels" in st:
-        print(f"levels   {st['levels']} (groups per level: {st['groups']})")
-    probe = st.get("matcher_probe")
-    if probe:
-        scores = ", ".join(f"{s['matcher']} {s['score']:.3f}" for s in probe.get("scores", []))
-        print(f"matcher  {probe['matcher']} (auto: probe of {len(probe.get('shapes', []))} "
-              f"shapes, scores {scores})")
-    for name, v in st["stages"].items():
-        if isinstance(v, dict):
-            mark = "done" if v["done"] == v["total"] else "open"
-            print(f"  {name:<10} {v['done']:>6}/{v['total']:<6} {mark}")
-        else:
-            print(f"  {name:<10} {v}")
-    for f in st.get("set_aside", []):
-        print(f"set aside {f['id']} ({f.get('path', '?')}): {f['reason']}")
-    for e in st.get("errors", []):
-        print(f"failed   {e['task']}: {e['error']}")
-    for d in st.get("damaged", []):
-        print(f"damaged  {d['node']}: {d['reason']} (the next run redoes it)")
-    run = st.get("running")
-    if run is not None:
-        print(f"running  pid {run.get('pid', '?')} on host {run.get('host', '?')} since "
-              f"{run.get('started', '?')} ({run.get('command', '?')})"
-              + (": no longer running, the next run takes its lock over"
-                 if run.get("stale") else ""))
-    print("finished" if st["finished"] else "not finished: rerun the same `fmapflow run` "
-          "command to resume")
-    return 0 if st["finished"] else 3
-
-
-def _vertex_ids(args: argparse.Namespace, *, required: bool = True) -> list[int] | None:
-    """The vertex ids of ``--vertices`` or ``--vertices-file`` (None if neither and not
-    ``required``)."""
-    if args.vertices is None and args.vertices_file is None and not required:
-        return None
-    if (args.vertices is None) == (args.vertices_file is None):
-        raise InputError("give exactly one of --vertices and --vertices-file")
-    if args.vertices is not None:
-        text, where = args.vertices.replace(",", " "), "--vertices"
-    else:
-        try:
-            text, where = Path(args.vertices_file).read_text(), args.vertices_file
-        except OSError as exc:
-            raise InputError(f"{args.vertices_file}: cannot read: {exc}") from exc
-    ids = []
-    for k, tok in enumerate(text.split()):
-        try:
-            ids.append(int(tok))
-        except ValueError:
-            raise InputError(f"{where}: item {k + 1} ({tok!r}) is not a vertex id") from None
-    if not ids:
-        raise InputError(f"{where}: no vertex ids")
-    return ids
-
-
-def _cmd_transfer(args: argparse.Namespace) -> int:
-    out = open_store(args.store).transfer(args.source, args.target, _vertex_ids(args))
-    sys.stdout.write("".join(f"{int(v)}\n" for v in out))
-    return 0
-
-
-def _cmd_match(args: argparse.Namespace) -> int:
-    ids = _vertex_ids(args, required=False)
-    if args.meshes:
-        if len(args.meshes) != 2 or args.store:
-            raise InputError("give two meshes (fmapflow match A.off B.off) or --store with "
-                             "--source and --target")
-        a, b = (load_shape(m) for m in args.meshes)
-        out, name = match_shapes(a, b, matcher=args.matcher, vertices=ids,
-                                 samples=args.samples, seed=args.seed)
-        log.info("%s -> %s: %s matcher", a.id, b.id, name)
-    else:
-        if not (args.store and args.source and args.target):
-            raise InputError("give --store, --source and --target (or two mesh files)")
-        if args.matcher != "auto":
-            raise InputError("--matcher is for two mesh files; a store uses its run's")
-        if ids is None:
-            raise InputError("give --vertices or --vertices-file (as for transfer)")
-        out = open_store(args.store).match(args.source, args.target, ids)
-    sys.stdout.write("".join(f"{int(v)}\n" for v in out))
-    return 0
-
-
-def _id_list(text: str | None, where: str) -> list[int] | None:
-    if text is None:
-        return None
-    ids = []
-    for k, tok in enumerate(text.replace(",", " ").split()):
-        try:
-            ids.append(int(tok))
-        except ValueError:
-            raise InputError(f"{where}: item {k + 1} ({tok!r}) is not an integer id") from None
-    if not ids:
-        raise InputError(f"{where}: the region is empty (no ids)")
-    return ids
-
-
-def _region_from(args: argparse.Namespace) -> dict:
-    given = [n for n in ("faces", "vertices", "part") if getattr(args, n) is not None]
-    if len(given) > 1:
-        raise InputError("give at most one of --faces, --vertices and --part")
-    return {
-        "faces": _id_list(args.faces, "--faces"),
-        "vertices": _id_list(args.vertices, "--vertices"),
-        "part": args.part, "labels": args.labels, "part_names": args.part_names,
-    }
-
-
-def _cmd_explore(args: argparse.Namespace) -> int:
-    plot = not args.no_plot
-    if args.action == "retrieve":
-        res = explore.write_retrieval(args.store, args.query, _region_from(args), top=args.top,
-                                      out=args.out, plot=plot, measure=args.measure)
-        for r in res["results"]:
-            log.info("%3d. %-24s %.4f", r["rank"], r["id"], r["score"])
-    elif args.action == "interpolate":
-        res = explore.write_interpolation(args.store, args.a, args.b, _region_from(args),
-                                          t=args.t, top=args.top, out=args.out, plot=plot,
-                                          measure=args.measure)
-        for r in res["results"]:
-            log.info("%3d. %-24s %.4f (t=%.2f)", r["rank"], r["id"], r["distance"],
-                     r["line_position"])
-    else:
-        landmarks = args.landmarks
-        res = explore.write_classes(
-            args.store, landmarks=int(landmarks) if landmarks.isdigit() else
-            [s for s in landmarks.split(",") if s], k=args.k, seed=args.seed, out=args.out,
-            plot=plot, measure=args.measure)
-        for q, members in enumerate(res["classes"]):
-            log.info("class %d: %s", q, " ".join(members))
-    log.info("wrote %s", args.out)
-    return 0
-
-
-def _cmd_coseg(args: argparse.Namespace) -> int:
-    res = write_cosegmentation(args.store, out=args.out, threshold=args.threshold,
-                               smoothness=args.smoothness, shapes=args.shapes,
-                               plot=not args.no_plot, method=args.method,
-                               max_parts=args.max_parts, n_parts=args.parts,
-                               min_silhouette=args.min_silhouette,
-                               merge_effect=args.merge_effect,
-                               merge_area_ratio=args.merge_area_ratio,
-                               merge_exclusive=args.merge_exclusive, heat=args.heat)
-    names = res.get("part_names")
-    parts = (", ".join(names.get(str(k), f"part {k}") for k in range(res["n_parts"]))
-             if names else " ".join(str(g) for g in res["parts"]))
-    log.info("%d subspaces of (14); %d parts over %d shapes: %s", res["n_groups"],
-             res["n_parts"], res["n_shapes"], parts)
-    log.info("wrote %d .seg files, coseg.json%s to %s", len(res["segmented"]),
-             ", coseg.png" if "figure" in res else "", args.out)
-    return 0
 
 
 def _add_generate(sub) -> None:
@@ -365,9 +133,12 @@ pairwise correspondences, low-rank recovery (7), latent bases (8)) -> inter-late
 -> upper-level solves -> composition (10). One level (a single group) for up to ~45 shapes,
 more for larger collections (--levels).
 
-Runs on an embedded LocalCluster (--workers, listening on 127.0.0.1 only) or an existing
+Runs on an embedded LocalCluster (--workers, listening on 127.0.0.1 only), an existing
 Dask cluster (--scheduler / --scheduler-file, started with `dask scheduler` and
-`dask worker`). The dashboard link is logged. Rerunning the same command resumes: finished
+`dask worker`; default: $DASK_SCHEDULER_ADDRESS when set) or SLURM / PBS batch jobs
+(--cluster slurm|pbs --jobs N, see "batch jobs" below). The dashboard link is logged; on a
+terminal each stage shows a live progress bar (--no-progress: log lines). Rerunning the same
+command resumes: finished
 work is verified and skipped, half-written work redone. Shapes that cannot be used are
 reported and set aside.
 
@@ -402,6 +173,10 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
                    "(default %(default)s)")
     r.add_argument("--latent-knn", type=int, default=_D("latent_knn"),
                    help="k of that graph (default %(default)s)")
+    r.add_argument("--initial", default=_D("initial"), choices=INITIAL_MAPS,
+                   help="what each level-1 pair gives (7): samples (the matched farthest-point "
+                   "samples, paper 4.1) or dense (the pull-back of the matcher's dense point "
+                   "map in the reduced bases; default %(default)s)")
     r.add_argument("--pair-knn", type=int, default=_D("pair_knn"),
                    help="match each shape only with its k nearest group mates in D2 (both "
                    "directions; 0 = all ordered pairs of a group; default %(default)s)")
@@ -418,12 +193,42 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
                        help="address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786")
     where.add_argument("--scheduler-file", default=None,
                        help="scheduler file of a running Dask cluster")
+    hpc = r.add_argument_group(
+        "batch jobs (dask-jobqueue: pip install 'fmapflow[hpc]')",
+        "--cluster slurm|pbs submits --jobs batch jobs, each running one single-threaded\n"
+        "Dask worker per core (OMP/OPENBLAS_NUM_THREADS=1), and cancels them when the run\n"
+        "ends. The scheduler runs in this process (the login node), its dashboard on\n"
+        "127.0.0.1:8787 (ssh -L 8787:127.0.0.1:8787 LOGIN-NODE). Options not given come\n"
+        "from the jobqueue.slurm / jobqueue.pbs section of the Dask configuration, if any.")
+    hpc.add_argument("--cluster", choices=["local", "slurm", "pbs"], default="local",
+                     help="where the workers run (default %(default)s: --workers, --scheduler "
+                     "or --scheduler-file)")
+    hpc.add_argument("--jobs", type=int, default=None, help="batch jobs to submit")
+    hpc.add_argument("--cores", type=int, default=None,
+                     help="cores per job (= worker processes per job)")
+    hpc.add_argument("--memory", default=None,
+                     help="memory per job, e.g. 32GiB (split equally among its workers)")
+    hpc.add_argument("--walltime", default=None, help="time limit per job, HH:MM:SS")
+    hpc.add_argument("--queue", default=None, help="partition (SLURM) or queue (PBS)")
+    hpc.add_argument("--account", default=None, help="account to charge (-A)")
+    hpc.add_argument("--job-extra", action="append", default=None, metavar="DIRECTIVE",
+                     help="another #SBATCH / #PBS directive, repeatable; write it with '=': "
+                     "--job-extra=--constraint=haswell, --job-extra='-l place=scatter'")
+    hpc.add_argument("--interface", default=None,
+                     help="network interface of the scheduler and workers, e.g. ib0")
     r.add_argument("--overwrite", action="store_true",
                    help="delete an existing store and start again")
     r.add_argument("--wait", action="store_true",
                    help="when another run is writing the store (it holds STORE/.fmapflow.lock),"
                    " wait for it to end instead of stopping with an error")
     r.add_argument("--summary", default=None, help="also write the run summary as JSON here")
+    bars = r.add_mutually_exclusive_group()
+    bars.add_argument("--progress", dest="progress", action="store_true", default=None,
+                      help="live progress bars per stage on stderr (default: when stderr is "
+                      "a terminal and not -q, or FMAPFLOW_PROGRESS=1)")
+    bars.add_argument("--no-progress", dest="progress", action="store_false",
+                      help="progress lines in the log instead of bars (as when stderr is not "
+                      "a terminal: CI, SLURM logs, pipes; or FMAPFLOW_PROGRESS=0)")
     r.set_defaults(func=_cmd_run)
 
 
@@ -623,6 +428,42 @@ def _add_coseg(sub) -> None:
     c.add_argument("--no-plot", action="store_true", help="no coseg.png")
     c.set_defaults(func=_cmd_coseg)
 
+
+def _add_export(sub) -> None:
+    """The ``export`` command."""
+    x = sub.add_parser(
+        "export", help="write maps, bases and coloured meshes of a finished run as plain files",
+        description="Export a finished run: per selected pair DIR/maps/<a>__<b>.npz (pointmap: "
+        "target file vertex id per source file vertex, -1 removed; fmap K x K; source, "
+        "target, source_vertices, target_vertices) and DIR/maps/<a>__<b>.csv "
+        "(source_vertex,target_vertex); per shape DIR/shapes/<id>.npz (evecs, evals, mass, "
+        "vertex_ids, latent); with --ply DIR/meshes/<id>.ply, the file mesh with the "
+        "template's colour field (xyz as RGB) carried by the functional maps; with --coseg "
+        "DIR/meshes/<id>.coseg.ply coloured by part; always DIR/transfer.png and "
+        "DIR/export.json. NPZ files hold plain arrays (numpy.load(..., allow_pickle=False)).",
+    )
+    x.add_argument("--store", required=True, help="a finished run's Zarr store")
+    x.add_argument("--out", required=True, help="output folder")
+    sel = x.add_mutually_exclusive_group()
+    sel.add_argument("--pairs", default=None, metavar="A:B,C:D",
+                     help="comma-separated SOURCE:TARGET shape id pairs")
+    sel.add_argument("--to", default=None, metavar="ID",
+                     help="every other shape of the network -> this one")
+    sel.add_argument("--all", action="store_true",
+                     help="every ordered pair (prints a size estimate; above ~1 GB needs --yes)")
+    x.add_argument("--yes", action="store_true", help="go ahead with a large --all export")
+    x.add_argument("--shapes", default=None, metavar="IDS",
+                   help="comma-separated shape ids (or 'all') whose shapes/<id>.npz and "
+                   "meshes to write (default: the shapes of the selected pairs)")
+    x.add_argument("--ply", action="store_true",
+                   help="write meshes/<id>.ply with the carried colour field")
+    x.add_argument("--template", default=None, metavar="ID",
+                   help="shape whose colour field is carried (default: the first exported)")
+    x.add_argument("--coseg", default=None, metavar="DIR",
+                   help="a `fmapflow coseg --out` folder: also meshes/<id>.coseg.ply")
+    x.set_defaults(func=_cmd_export)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="fmapflow", description=DESCRIPTION,
@@ -633,7 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_CommandParser)
     for add in (_add_generate, _add_solve, _add_demo, _add_run, _add_status, _add_transfer,
-                _add_match, _add_explore, _add_coseg):
+                _add_match, _add_explore, _add_coseg, _add_export):
         add(sub)
     return p
 
@@ -655,40 +496,3 @@ class _CommandParser(argparse.ArgumentParser):
     def __init__(self, *args, **kwargs):
         kwargs["parents"] = [*kwargs.get("parents", ()), _log_options()]
         super().__init__(*args, **kwargs)
-
-
-def _stdout_closed() -> int:
-    """The reader of stdout went away (``fmapflow status --json | head -1``): stop quietly,
-    as Unix tools do, with exit status 141 (128 + SIGPIPE)."""
-    try:  # the interpreter flushes stdout at exit: into /dev/null, not the closed pipe
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-    except (OSError, ValueError):  # stdout is no file (replaced in-process): nothing to do
-        pass
-    return 141
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    quiet = args.quiet or getattr(args, "quiet_after", False)
-    configure(-1 if quiet else args.verbose + getattr(args, "verbose_after", 0))
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 2
-    try:
-        code = int(args.func(args) or 0)
-        sys.stdout.flush()  # a closed pipe shows here, not as a traceback at exit
-        return code
-    except BrokenPipeError:
-        return _stdout_closed()
-    except FmapflowError as exc:
-        log.error("%s", exc)
-        return 1
-    except KeyboardInterrupt:
-        log.error("interrupted")
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

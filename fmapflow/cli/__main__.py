@@ -1,0 +1,7 @@
+"""``python -m fmapflow.cli``: the ``fmapflow`` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())
