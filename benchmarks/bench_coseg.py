@@ -354,6 +354,8 @@ def main(argv=None) -> int:
     p.add_argument("--merge-on", choices=["mrf", "nearest"], default="mrf",
                    help="statistics of instance merging: MRF segments or nearest prototypes")
     p.add_argument("--heat", type=float, default=8.0)
+    p.add_argument("--min-silhouette", type=float, default=None,
+                   help="the one-part floor of the refined method (default: cosegment's)")
     args = p.parse_args(argv)
     METHODS[:] = args.methods
     args.work.mkdir(parents=True, exist_ok=True)
@@ -361,6 +363,8 @@ def main(argv=None) -> int:
                "merge_area_ratio": args.merge_area_ratio, "merge_on": args.merge_on,
                "max_parts": args.max_parts,
                "heat": args.heat}
+    if args.min_silhouette is not None:
+        options["min_silhouette"] = args.min_silhouette
     build = not args.no_build
     doc = {"benchmark": "coseg", "data": str(args.data), "work": str(args.work),
            "command": " ".join(sys.argv), "options": options,

@@ -219,6 +219,45 @@ def test_backends_agree_on_a_larger_graph():
     assert E[0] < potts_energy(U, e, w, U.argmin(1))
 
 
+def test_pymaxflow_and_scipy_fallback_agree_on_a_chair_face_graph(monkeypatch):
+    """PyMaxflow (a dependency) and the scipy fallback that "auto" takes when it cannot be
+    imported: the same labels and energy on the face graph of a generated chair (5112
+    faces, noisy part unaries; measured: both recover every face's part)."""
+    import sys
+
+    import maxflow  # noqa: F401 - a regular dependency: fail loudly when missing
+
+    import fmapflow.apps.mrf as mrf
+    from fmapflow.synth.chairs import generate_shape
+
+    g = generate_shape("chairs", 0, seed=0)
+    e, w = face_adjacency(g.vertices, g.faces)
+    lab = np.unique(g.face_labels, return_inverse=True)[1]
+    L = int(lab.max()) + 1
+    rng = np.random.default_rng(0)
+    U = (np.arange(L)[None, :] != lab[:, None]) + 1.5 * rng.random((len(lab), L))
+    assert have_pymaxflow()
+    z_pm = alpha_expansion(U, e, w)  # "auto": PyMaxflow
+    np.testing.assert_array_equal(z_pm, alpha_expansion(U, e, w, backend="pymaxflow"))
+
+    calls = []
+
+    def scipy_spy(*args):
+        calls.append(1)
+        return _mincut_scipy(*args)
+
+    monkeypatch.setitem(sys.modules, "maxflow", None)  # import maxflow now fails
+    monkeypatch.setattr(mrf, "_mincut_scipy", scipy_spy)
+    assert not have_pymaxflow()
+    z_sp = alpha_expansion(U, e, w)  # "auto": the scipy fallback
+    assert calls
+    np.testing.assert_array_equal(z_sp, z_pm)
+    E = potts_energy(U, e, w, z_pm)
+    assert potts_energy(U, e, w, z_sp) == pytest.approx(E, rel=1e-12)
+    assert E < potts_energy(U, e, w, U.argmin(1))
+    assert np.mean(z_pm != U.argmin(1)) > 0.1 and np.mean(z_pm == lab) > 0.99
+
+
 # --------------------------------------------------------------------------------------------
 # the chain on generated chairs
 # --------------------------------------------------------------------------------------------

@@ -33,7 +33,7 @@ LAYERS = {
 }
 
 #: Modules that may be imported inside a function: optional or heavy back-ends only.
-LOCAL_IMPORT_OK = {"cvxpy", "maxflow", "dask_jobqueue", "dask_kubernetes"}
+LOCAL_IMPORT_OK = {"cvxpy", "maxflow", "dask_jobqueue", "dask_kubernetes", "potpourri3d"}
 
 MAX_LINES = 720
 

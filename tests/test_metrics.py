@@ -246,6 +246,58 @@ def test_heat_method_needs_intrinsic_delaunay_on_obtuse_meshes():
     }
     rel = {k: (np.abs(d - exact)[mask] / exact[mask]).mean() for k, d in err.items()}
     assert rel["idt"] < 0.03 < 0.3 < rel["raw"]
+    # both back-ends (measured: potpourri3d 0.0099 / 0.64, fmapflow 0.023 / 0.64)
+    for backend, bound in (("potpourri3d", 0.015), ("fmapflow", 0.03)):
+        idt = heat_geodesics(V, F, src, backend=backend)
+        raw = heat_geodesics(V, F, src, backend=backend, intrinsic_delaunay=False)
+        r_idt = (np.abs(idt - exact)[mask] / exact[mask]).mean()
+        r_raw = (np.abs(raw - exact)[mask] / exact[mask]).mean()
+        assert r_idt < bound and r_raw > 0.3, (backend, r_idt, r_raw)
+
+
+def test_heat_backends_agree(sphere):
+    """potpourri3d (the default where importable) against the implementation kept here as
+    the reference: the same distances on the icosphere (measured: 1.2e-4 apart at most, on
+    distances up to pi; both 0.0099 mean relative error), and the same handling of
+    sources, components and vertices in no face."""
+    V, F, src, exact = sphere
+    pp = heat_geodesics(V, F, src, backend="potpourri3d")
+    fm = heat_geodesics(V, F, src, backend="fmapflow")
+    assert np.abs(pp - fm).max() < 1e-3
+    np.testing.assert_array_equal(heat_geodesics(V, F, src), pp)  # "auto"
+    for d in (pp, fm):
+        assert _rel(d, exact).mean() < 0.011
+    # two components and a vertex in no face: inf off the source's component, 0 at it
+    a = trimesh.creation.icosphere(subdivisions=2)
+    b = a.copy()
+    b.apply_translation([5, 0, 0])
+    m = trimesh.util.concatenate([a, b])
+    Vm = np.vstack([m.vertices, [[9.0, 9.0, 9.0]]])
+    n_a = len(a.vertices)
+    srcs = [0, n_a + 3]
+    got = {k: heat_geodesics(Vm, m.faces, srcs, backend=k) for k in ("potpourri3d", "fmapflow")}
+    for d in got.values():
+        np.testing.assert_array_equal(d[[0, 1], srcs], 0.0)
+        assert np.isinf(d[0, n_a:]).all() and np.isinf(d[1, :n_a]).all()
+        assert np.isinf(d[:, -1]).all() and np.all(d[np.isfinite(d)] >= 0)
+    fin = np.isfinite(got["fmapflow"])
+    np.testing.assert_array_equal(np.isfinite(got["potpourri3d"]), fin)
+    assert np.abs(got["potpourri3d"][fin] - got["fmapflow"][fin]).max() < 0.02
+    with pytest.raises(ValueError, match="backend"):
+        heat_geodesics(V, F, src, backend="gc")
+
+
+def test_heat_falls_back_without_potpourri3d(sphere, monkeypatch):
+    import sys
+
+    from fmapflow.evaluation.geodesic import have_potpourri3d
+
+    V, F, src, _ = sphere
+    assert have_potpourri3d()  # a regular dependency
+    monkeypatch.setitem(sys.modules, "potpourri3d", None)  # import potpourri3d now fails
+    assert not have_potpourri3d()
+    np.testing.assert_array_equal(heat_geodesics(V, F, src),
+                                  heat_geodesics(V, F, src, backend="fmapflow"))
 
 
 def test_geodesics_disconnected_components_and_bad_input():

@@ -1,6 +1,6 @@
 """Co-segmentation from consistent latent basis functions (paper section 5.1, eqs. 14-17).
 
-Pure numpy/scipy on arrays (plus the optional PyMaxflow graph-cut library).  Three steps:
+Pure numpy/scipy on arrays (plus the PyMaxflow graph-cut library).  Three steps:
 
 1. **Consistent functional subspaces** (eq. 14).  A group I of latent functions is
    *contained* in shape s if every function of I is present on s (``support[s, l]``, see
@@ -74,9 +74,10 @@ Pure numpy/scipy on arrays (plus the optional PyMaxflow graph-cut library).  Thr
    ones on a curved back; an unweighted sum would let the seat be mislabelled for free).
 
 3. **The MRF solver** (:mod:`fmapflow.apps.mrf`).  Alpha-expansion (Boykov, Veksler,
-   Zabih 2001), each move an exact s-t minimum cut (PyMaxflow when installed, else scipy's
-   max-flow); the paper uses TRW-S.  For Potts pairwise terms alpha-expansion stops at a
-   labelling within a factor 2 of the global minimum (unaries >= 0, as (16) are).
+   Zabih 2001), each move an exact s-t minimum cut (PyMaxflow, a dependency; scipy's
+   max-flow where it cannot be imported); the paper uses TRW-S.  For Potts pairwise terms
+   alpha-expansion stops at a labelling within a factor 2 of the global minimum
+   (unaries >= 0, as (16) are).
 
 Module layout: (14) and the unaries (16) of its subspaces are in
 :mod:`fmapflow.apps.coseg_subspaces`, the latent face embedding and the part prototypes in

@@ -8,7 +8,9 @@ with unaries ``U`` (n, L) and non-negative weights on the edges.  :mod:`fmapflow
 solves it on the face graph of every shape; nothing here knows about faces.
 
 Alpha-expansion (Boykov, Veksler, Zabih 2001) sweeps over the labels, each expansion move an
-exact s-t minimum cut: by PyMaxflow (Boykov-Kolmogorov) when it is installed, else by
+exact s-t minimum cut: by PyMaxflow (Boykov-Kolmogorov; a dependency of fmapflow, ~5x
+faster on the co-segmentation MRFs of generated chairs: ``benchmarks/bench_libraries.py``)
+or, where it cannot be imported, by
 ``scipy.sparse.csgraph.maximum_flow`` on capacities rounded to integers (2^30 scale; every
 move is then checked on the true energy and rejected if it does not lower it).  The paper
 uses TRW-S; for Potts pairwise terms alpha-expansion reaches a local minimum no expansion

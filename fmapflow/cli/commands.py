@@ -11,6 +11,7 @@ from pathlib import Path
 from ..apps import explore
 from ..apps.coseg_io import write_cosegmentation
 from ..apps.export import export_run, parse_ids, parse_pairs
+from ..apps.view import build_view, serve
 from ..config import Config
 from ..demos import run_demo, run_main_demo
 from ..errors import InputError
@@ -206,6 +207,17 @@ def _cmd_export(args: argparse.Namespace) -> int:
              res["n_pairs"], len(res["shapes"]),
              f", {len(res['ply']) + len(res['coseg_ply'])} PLY meshes"
              if res["ply"] or res["coseg_ply"] else "", res["template"], args.out)
+    return 0
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    res = build_view(args.store, args.out, coseg=args.coseg, template=args.template,
+                     max_shapes=args.max_shapes, pickable=args.pickable,
+                     max_faces=args.max_faces)
+    print(Path(res["page"]).resolve().as_uri(), flush=True)
+    if args.serve:
+        serve(args.out, port=args.port,
+              announce=lambda url: print(f"serving {url} (Ctrl-C stops)", flush=True))
     return 0
 
 

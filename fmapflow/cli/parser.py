@@ -20,6 +20,7 @@ from .commands import (
     _cmd_solve,
     _cmd_status,
     _cmd_transfer,
+    _cmd_view,
 )
 
 log = get_logger("fmapflow.cli")
@@ -45,6 +46,8 @@ Typical use:
   fmapflow coseg --store out/chairs.zarr --out out/coseg   (co-segmentation, section 5.1)
   fmapflow export --store out/chairs.zarr --out out/export --to 17 --ply
                                           (point maps, bases, coloured meshes as files)
+  fmapflow view --store out/chairs.zarr --out out/view [--coseg out/coseg]
+                                          (one HTML page: layout, 3-D viewers, picking)
 """
 
 
@@ -464,6 +467,40 @@ def _add_export(sub) -> None:
     x.set_defaults(func=_cmd_export)
 
 
+def _add_view(sub) -> None:
+    """The ``view`` command."""
+    v = sub.add_parser(
+        "view", help="a browser view of a finished run: one self-contained HTML page",
+        description="Write DIR/index.html, a static page (no server, no network needed): the "
+        "collection laid out by the first two principal components of its D2 descriptors "
+        "(coloured by level-1 group, id on hover) and up to --max-shapes shapes (spread ones "
+        "when there are more) in 3-D viewers, coloured by a co-segmentation (--coseg) or "
+        "else by the --template's colour field (xyz as RGB) carried by the network. Clicking "
+        "a shape snaps to the nearest of its precomputed farthest-point vertices and marks "
+        "its images on every other shape (the network's point transfer). Also DIR/view.json "
+        "(what is shown). Meshes over --max-faces faces are decimated for display.",
+    )
+    v.add_argument("--store", required=True, help="a finished run's Zarr store")
+    v.add_argument("--out", required=True, help="output folder")
+    v.add_argument("--coseg", default=None, metavar="DIR",
+                   help="a `fmapflow coseg --out` folder: colour the shapes by part")
+    v.add_argument("--template", default=None, metavar="ID",
+                   help="shape whose colour field is carried (default: the first); always "
+                   "shown")
+    v.add_argument("--max-shapes", type=int, default=24,
+                   help="3-D viewers at most (default %(default)s)")
+    v.add_argument("--pickable", type=int, default=300,
+                   help="farthest-point vertices per shown shape whose images are "
+                   "precomputed (default %(default)s)")
+    v.add_argument("--max-faces", type=int, default=20_000,
+                   help="faces a viewer draws at most (default %(default)s)")
+    v.add_argument("--serve", action="store_true",
+                   help="then serve DIR over HTTP on 127.0.0.1 and print the URL (Ctrl-C stops)")
+    v.add_argument("--port", type=int, default=0,
+                   help="--serve: port (default 0: a free one)")
+    v.set_defaults(func=_cmd_view)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="fmapflow", description=DESCRIPTION,
@@ -474,7 +511,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_CommandParser)
     for add in (_add_generate, _add_solve, _add_demo, _add_run, _add_status, _add_transfer,
-                _add_match, _add_explore, _add_coseg, _add_export):
+                _add_match, _add_explore, _add_coseg, _add_export, _add_view):
         add(sub)
     return p
 

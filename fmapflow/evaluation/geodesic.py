@@ -23,6 +23,13 @@ Three methods, all returning distances from a few source vertices to every verte
     meshes (~1 % mean error on a unit icosphere, converging under refinement), but on the
     SHREC'07 meshes it deviates locally by up to 0.05-0.1 sqrt(area) (it even exceeds the
     "unfolded" upper bound by up to 0.056 sqrt(area)), so it is not the default.
+    Computed by potpourri3d (geometry-central's solver: intrinsic Delaunay on a mollified
+    intrinsic triangulation) when it is importable, else by the implementation here, kept
+    as the fallback and reference.  Measured side by side (``benchmarks/bench_libraries.py``,
+    exact MMP geodesics as reference): the same error on the icosphere and on SHREC'07
+    meshes (potpourri3d 1-5 % lower), less than half on a lattice of ~160-degree triangles
+    (0.010 against 0.023 mean relative error), and faster: 1.1-1.5x for all feature points
+    of a SHREC'07 shape, 1.3-2.2x for one source (1.75x and 2.9x on a 2562-vertex sphere).
 
 Accuracy on unit icospheres against great-circle distances is checked by the tests
 (``tests/test_metrics.py``).  Vertices not connected to a source get ``inf``.
@@ -295,8 +302,23 @@ def _spd_solver(A):
     return lu.solve
 
 
+def have_potpourri3d() -> bool:
+    """Whether potpourri3d (geometry-central's heat method) is importable."""
+    try:  # imported only to probe for it
+        import potpourri3d  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def heat_geodesics(
-    vertices, faces, sources, *, t_factor: float = 1.0, intrinsic_delaunay: bool = True
+    vertices,
+    faces,
+    sources,
+    *,
+    t_factor: float = 1.0,
+    intrinsic_delaunay: bool = True,
+    backend: str = "auto",
 ) -> np.ndarray:
     """Geodesic distances by the heat method (Crane, Weischedel, Wardetzky 2013).
 
@@ -319,6 +341,12 @@ def heat_geodesics(
         Flip to the intrinsic Delaunay triangulation first (recommended: on meshes with
         obtuse triangles the plain cotan operators are not monotone and the result can be
         off by tens of percent).  Boundary and non-manifold edges are never flipped.
+    backend : {"fmapflow", "potpourri3d", "auto"}
+        ``"fmapflow"``: the implementation in this module (the reference).
+        ``"potpourri3d"``: geometry-central's ``MeshHeatMethodDistanceSolver`` (its
+        ``use_robust`` intrinsic triangulation for ``intrinsic_delaunay``, ``t_coef`` for
+        ``t_factor``: the same method, one solve per source; component handling as here).
+        ``"auto"`` (default): potpourri3d if importable, else fmapflow.
 
     Returns
     -------
@@ -328,12 +356,52 @@ def heat_geodesics(
     """
     V, F, src = _mesh_arrays(vertices, faces, sources)
     n = V.shape[0]
+    if backend == "auto":
+        backend = "potpourri3d" if have_potpourri3d() else "fmapflow"
+    if backend not in ("fmapflow", "potpourri3d"):
+        raise ValueError(f"unknown heat-method backend {backend!r}")
     if src.size == 0:
         return np.zeros((0, n))
     if F.shape[0] == 0:
         out = np.full((src.size, n), np.inf)
         out[np.arange(src.size), src] = 0.0
         return out
+    if backend == "potpourri3d":
+        return _pp3d_heat(V, F, src, t_factor=t_factor, robust=intrinsic_delaunay)
+    return _heat_fmapflow(V, F, src, t_factor=t_factor, intrinsic_delaunay=intrinsic_delaunay)
+
+
+def _pp3d_heat(V, F, src, *, t_factor: float, robust: bool) -> np.ndarray:
+    """:func:`heat_geodesics` by potpourri3d on checked arrays (:func:`_mesh_arrays`)."""
+    import potpourri3d as pp3d  # optional back-end: only this path needs it
+
+    n = V.shape[0]
+    # potpourri3d wants every vertex in a face: solve on the referenced ones only.
+    used = np.unique(F)
+    local = np.full(n, -1, dtype=np.int64)
+    local[used] = np.arange(used.size)
+    solver = pp3d.MeshHeatMethodDistanceSolver(
+        np.ascontiguousarray(V[used], dtype=np.float64), np.ascontiguousarray(local[F]),
+        t_coef=float(t_factor), use_robust=bool(robust),
+    )
+    # potpourri3d gives finite values on components without the source: mark them inf.
+    comp_graph = sp.coo_matrix(
+        (np.ones(F.size), (F.ravel(), F[:, [1, 2, 0]].ravel())), shape=(n, n)
+    )
+    _, comp = csgraph.connected_components(comp_graph, directed=False)
+    out = np.full((src.size, n), np.inf)
+    for c, s in enumerate(src):
+        if local[s] >= 0:
+            d = np.asarray(solver.compute_distance(int(local[s])), dtype=float)
+            out[c, used] = np.maximum(d, 0.0)
+            out[c, comp != comp[s]] = np.inf
+        out[c, s] = 0.0
+    return out
+
+
+def _heat_fmapflow(V, F, src, *, t_factor: float, intrinsic_delaunay: bool) -> np.ndarray:
+    """:func:`heat_geodesics` implemented here, on checked non-empty arrays."""
+    n = V.shape[0]
     L = _halfedge_lengths(V, F)
     h = float(L.mean())
     comp_graph = sp.coo_matrix(

@@ -79,10 +79,8 @@ class RigidMatcher(Matcher):
                 out[p, cols] = img
 
     def dense_maps(self, data, pairs, vertices, *, options) -> list[np.ndarray]:
-        options = dict(options)
-        max_distance = options.pop("max_distance", None)
-        options.pop("k", None)
-        shapes = [d.payload for d in data]
+        options, max_distance, _, shapes, _ = self._batch(data, pairs, np.empty((0, 1)), 1,
+                                                          None, options)
         al = align_pairs(shapes, pairs, k=1, **options)
         out = []
         for p, (i, j) in enumerate(map(tuple, pairs.tolist())):

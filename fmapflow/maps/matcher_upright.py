@@ -56,10 +56,8 @@ class UprightMatcher(RigidMatcher):
                 out[p, cols] = img
 
     def dense_maps(self, data, pairs, vertices, *, options) -> list[np.ndarray]:
-        options = dict(options)
-        max_distance = options.pop("max_distance", None)
-        options.pop("k", None)
-        shapes = [d.payload for d in data]
+        options, max_distance, _, shapes, _ = self._batch(data, pairs, np.empty((0, 1)), 1,
+                                                          None, options)
         try:
             found = align_upright_pairs(shapes, pairs, k=1, **options)
         except ValueError as exc:
