@@ -20,7 +20,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from fmapflow.cli import _cluster_from, build_parser
+from fmapflow.cli import build_parser
+from fmapflow.cli.commands import _cluster_from
 from fmapflow.errors import InputError
 from fmapflow.workflow.clusters import THREAD_ENV, dashboard_link, make_cluster
 from fmapflow.workflow.run import SCHEDULER_ENV, connect, run_collection
@@ -162,7 +163,7 @@ def test_cli_cluster_options(monkeypatch):
         seen.update(kw)
         raise InputError("stop here")
 
-    monkeypatch.setattr("fmapflow.cli.run_collection", fake_run)
+    monkeypatch.setattr("fmapflow.cli.commands.run_collection", fake_run)
     from fmapflow.cli import main
 
     assert main(["run", "--input", "i", "--store", "s", "--cluster", "pbs", "--jobs", "2",

@@ -164,7 +164,7 @@ def test_cli_passes_progress(monkeypatch, tmp_path, flag, want):
         seen.update(kw)
         return {"set_aside": [], "n_shapes": 0, "latent_dim": None, "levels": 1}
 
-    monkeypatch.setattr(cli, "run_collection", fake_run)
+    monkeypatch.setattr(cli.commands, "run_collection", fake_run)
     argv = ["run", "--input", str(tmp_path), "--store", str(tmp_path / "s.zarr")]
     assert cli.main(argv + ([flag] if flag else [])) == 0
     assert seen["progress"] is want
