@@ -93,9 +93,8 @@ def test_pair_files_hold_the_maps(run, pairs_export):
         assert int(z["source_vertices"]) == n_a and z["source_vertices"].dtype.kind == "i"
         assert int(z["target_vertices"]) == len(read_trimesh(st.shape_path(b)).vertices)
         pm = st.pointwise_map(a, b)
-        assert z["pointmap"].shape == (n_a,)
-        np.testing.assert_array_equal(z["pointmap"][: len(pm)], pm)
-        assert np.all(z["pointmap"][len(pm):] == -1)
+        assert z["pointmap"].shape == pm.shape == (n_a,)  # one entry per file vertex
+        np.testing.assert_array_equal(z["pointmap"], pm)
         np.testing.assert_allclose(z["fmap"], st.functional_map(a, b))
         assert z["fmap"].shape == (10, 10)
         with open(out / "maps" / f"{a}__{b}.csv", newline="") as fh:

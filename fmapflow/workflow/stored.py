@@ -379,7 +379,8 @@ class StoredNetwork:
             Entry v is the image of source vertex v; -1 for vertices removed by cleaning.
         """
         src_ids = self.vertex_ids(source)
-        out = np.full(int(src_ids.max()) + 1, -1, dtype=np.int64)
+        # one entry per vertex of the file, also when its last vertices were cleaned away
+        out = np.full(self.file_vertex_count(source), -1, dtype=np.int64)
         out[src_ids] = self.transfer(source, target, src_ids)
         return out
 
