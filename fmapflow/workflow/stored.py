@@ -420,7 +420,7 @@ class StoredNetwork:
             Shape ids.
         values : array_like, shape (n,) or (n, C)
             One value (or row of C channels) per source file vertex, in file order (n the
-            file's vertex count, or ``len(pointwise_map(...))``); rows of vertices removed
+            file's vertex count, ``len(pointwise_map(...))``); rows of vertices removed
             by cleaning are ignored.
 
         Returns
@@ -469,9 +469,7 @@ class StoredNetwork:
         """
         source, target = str(source), str(target)
         n_src = self.file_vertex_count(source)
-        pm = np.full(n_src, -1, dtype=np.int64)
-        part = self.pointwise_map(source, target)
-        pm[: len(part)] = part
+        pm = self.pointwise_map(source, target)  # one entry per file vertex
         stem = Path(out) / "maps" / pair_stem(source, target)
         npz = write_plain_npz(stem.with_name(stem.name + ".npz"), {
             "pointmap": pm, "fmap": np.asarray(self.functional_map(source, target)),
