@@ -79,7 +79,7 @@ def shape_coseg_inputs(st: StoredNetwork, shape_id: str) -> dict[str, Any]:
     V, F = np.asarray(shape.vertices), np.asarray(shape.faces)
     Phi = basis.evecs
     fa = np.asarray(shape.face_areas, dtype=float)
-    a = np.bincount(F.ravel(), weights=np.repeat(fa / 3.0, 3), minlength=shape.n_vertices)
+    a = shape.vertex_areas
     gram = Phi.T @ (a[:, None] * Phi)
     corner_mean = Phi[F].mean(axis=1)  # (F, K)
     coeffs = corner_mean @ np.linalg.pinv(gram, rcond=1e-10, hermitian=True)

@@ -206,8 +206,7 @@ def load_region(
     V, F = np.asarray(shape.vertices), np.asarray(shape.faces)
     nv, nf = shape.n_vertices, shape.n_faces
     fa = np.asarray(shape.face_areas, dtype=float)
-    corner = np.repeat(fa / 3.0, 3)
-    a = np.bincount(F.ravel(), weights=corner, minlength=nv)  # lumped vertex areas
+    a = shape.vertex_areas
 
     kind = given[0] if given else "whole"
     part_info = None

@@ -133,6 +133,20 @@ class Shape:
         return float(self.face_areas.sum())
 
     @cached_property
+    def vertex_areas(self) -> np.ndarray:
+        """Lumped (barycentric) vertex areas: a third of every incident face's area.
+
+        Returns
+        -------
+        ndarray, shape (n_vertices,)
+            Sums to :attr:`area`; 0 for a vertex in no face.
+        """
+        a = np.bincount(np.asarray(self.faces).ravel(), minlength=self.n_vertices,
+                        weights=np.repeat(np.asarray(self.face_areas, dtype=float) / 3.0, 3))
+        a.setflags(write=False)
+        return a
+
+    @cached_property
     def bbox_diagonal(self) -> float:
         """Length of the diagonal of the axis-aligned bounding box."""
         return float(np.linalg.norm(np.ptp(self.vertices, axis=0)))

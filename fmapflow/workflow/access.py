@@ -37,22 +37,8 @@ def open_network(store: str | Path | RunStore, *, verify: bool = True) -> MapNet
 def transfer_vertices(
     store: str | Path | RunStore, source: str, target: str, vertices
 ) -> np.ndarray:
-    """Image on ``target`` of source vertices through the network's functional map
-    (:meth:`fmapflow.workflow.stored.StoredNetwork.transfer`).
-
-    Parameters
-    ----------
-    store : path or RunStore
-    source, target : str
-        Shape ids.
-    vertices : array_like of int
-        Vertex ids of the source file (0-based, as in the file).
-
-    Returns
-    -------
-    ndarray of int64
-        Vertex ids of the target file, one per source vertex.
-    """
+    """``open_store(store).transfer(source, target, vertices)``: target file vertex ids of
+    source file vertices through the network (:meth:`StoredNetwork.transfer`)."""
     return StoredNetwork(store).transfer(source, target, vertices)
 
 

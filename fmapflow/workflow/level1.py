@@ -331,9 +331,7 @@ def vertex_mass(shape, basis) -> np.ndarray:
     mass up to the extension's error)."""
     if basis.mass.shape[0] == basis.n_vertices:
         return np.asarray(basis.mass, dtype=np.float64)
-    F = np.asarray(shape.faces)
-    a = np.bincount(F.ravel(), weights=np.repeat(np.asarray(shape.face_areas) / 3.0, 3),
-                    minlength=shape.n_vertices)
+    a = shape.vertex_areas
     return a / a.sum()
 
 

@@ -401,8 +401,7 @@ class StoredNetwork:
         if basis.mass is not None:
             return np.asarray(basis.mass, dtype=np.float64)
         shape = self.mesh(shape_id, check=True)  # a version-1 store: lumped vertex areas
-        a = np.bincount(np.asarray(shape.faces).ravel(), minlength=shape.n_vertices,
-                        weights=np.repeat(np.asarray(shape.face_areas) / 3.0, 3))
+        a = shape.vertex_areas
         return a / a.sum()
 
     def transfer_field(self, source: str, target: str, values) -> np.ndarray:
