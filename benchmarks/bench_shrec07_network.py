@@ -14,6 +14,11 @@ counts as an error).  Methods, all measured in one run on the same initial maps:
     ``network_zoomout``: (c) refined pair by pair with ZoomOut (K 30 -> 60, on the
     matcher's refinement points): not part of the paper, an upper bound of what a final
     point-map refinement adds;
+    ``refined``: (c) followed by fmapflow's consistent refinement
+    (:func:`fmapflow.network.refine.consistent_zoomout`, K 30 -> ``Config.refine_size``
+    in steps of ``refine_step`` on ``refine_points`` farthest vertices per shape, the D2
+    kNN pair graph of ``refine_knn`` neighbours, as a run does), point maps by latent
+    embeddings (:func:`~fmapflow.network.refine.latent_pointmap`);
 (d) ``pyfm``: pyFM's functional map network (``pyFM.FMN``: consistent latent basis and
     consistent ZoomOut, Huang et al. 2020), fed the initial functional maps of the same
     matcher (``X_ij`` = the pull-back fmap of the reverse match, in pyFM's convention
@@ -62,6 +67,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
+from fmapflow.config import Config  # noqa: E402
 from fmapflow.evaluation.datasets import camel_gallop, data_root, shrec07_class  # noqa: E402
 from fmapflow.evaluation.geodesic import geodesic_distances  # noqa: E402
 from fmapflow.evaluation.metrics import (  # noqa: E402
@@ -70,6 +76,7 @@ from fmapflow.evaluation.metrics import (  # noqa: E402
     kim_curve,
 )
 from fmapflow.geometry import Basis, compute_basis, load_shape, sample_vertices  # noqa: E402
+from fmapflow.geometry.descriptors import d2_descriptor  # noqa: E402
 from fmapflow.geometry.sampling import farthest_point_sample  # noqa: E402
 from fmapflow.maps import spectral_match as sm  # noqa: E402
 from fmapflow.maps.correspondence import least_squares_map  # noqa: E402
@@ -85,11 +92,14 @@ from fmapflow.network import (  # noqa: E402
     extract_latent,
     recover_maps,
 )
+from fmapflow.network.grouping import latent_graph  # noqa: E402
+from fmapflow.network.refine import consistent_zoomout, latent_pointmap  # noqa: E402
 
 CLASSES = ("human", "fourleg", "armadillo", "airplane")
 K_MATCH = 100  # eigenpairs of the matcher (descriptors)
 K_NET = 30  # the network's functional space (paper)
-METHODS = ("initial", "initial_k30", "lowrank", "network", "network_zoomout", "pyfm")
+METHODS = ("initial", "initial_k30", "lowrank", "network", "network_zoomout", "refined",
+           "pyfm")
 # symmetry / reliability experiments: options of match_samples
 VARIANTS = {
     "orient": {"n_candidates": 1, "round_trip": None},
@@ -190,6 +200,27 @@ def zoomout_points(X, shapes, i, j, verts, k_end=60):
                          weights_tgt=src.sub_weights)
     match = sm.PairMatch(src.shape_id, dst.shape_id, P, sub_map, float("nan"))
     return sm.map_vertices(match, src, dst, verts, feature_weight=0.0)
+
+
+def run_refined(shapes, res):
+    """The run's consistent refinement (its defaults) of the network of ``res``."""
+    cfg = Config()
+    ev = [np.asarray(s["basis"].evecs[: s["mesh"].n_vertices])[
+        farthest_point_sample(s["mesh"].vertices, cfg.refine_points, seed=cfg.seed)]
+        for s in shapes]
+    d2 = np.stack([d2_descriptor(s["mesh"], n_pairs=cfg.d2_pairs, seed=cfg.seed)
+                   for s in shapes])
+    pairs = latent_graph(d2, graph="knn", k=cfg.refine_knn)
+    t0 = time.perf_counter()
+    ref = consistent_zoomout(ev, res["net"].Y, res["net"].Y_pinv, pairs,
+                             k_end=cfg.refine_size, step=cfg.refine_step)
+    return ref, time.perf_counter() - t0
+
+
+def refined_points(ref, shapes, i, j, verts):
+    bi, bj = shapes[i]["basis"], shapes[j]["basis"]
+    return latent_pointmap(np.asarray(bi.evecs)[verts], ref.Y_pinv[i],
+                           np.asarray(bj.evecs[: bj.n_vertices]), ref.Y_pinv[j])
 
 
 def network_maps(res, i, j):
@@ -359,6 +390,9 @@ def shrec_class(name, root, cache, args, pyfm_ok):
                 errs["network_zoomout"].append(err(j, zoomout_points(X, shapes, i, j,
                                                                      points[i]), i))
     times["network_zoomout_ms_per_pair"] = 1e3 * (time.perf_counter() - t0) / len(pairs)
+    ref, times["refine_s"] = run_refined(shapes, res)
+    for i, j in pairs:
+        errs["refined"].append(err(j, refined_points(ref, shapes, i, j, points[i]), i))
     # (d) pyFM, fed the matcher's fmaps: maps[(i, j)] = F_i -> F_j = pull-back of j -> i
     if pyfm_ok:
         fm = {(int(i), int(j)): primary[(j, i)].fmap for i, j in pairs}
@@ -411,6 +445,9 @@ def camel(root, cache, args, pyfm_ok):
             errs[meth].append(err(i, j, fmap_points(X, shapes, trees, i, j, v)))
             if meth == "network":
                 errs["network_zoomout"].append(err(i, j, zoomout_points(X, shapes, i, j, v)))
+    ref, t_ref = run_refined(shapes, res)
+    for i, j in pairs:
+        errs["refined"].append(err(i, j, refined_points(ref, shapes, i, j, evalv[i])))
     times = {"basis_s_per_shape": float(np.nanmean([s["basis_s"] for s in shapes]))
              if np.isfinite([s["basis_s"] for s in shapes]).any() else None,
              "recovery_s": res["recovery_s"], "extraction_s": res["extraction_s"],

@@ -79,6 +79,20 @@ class Config:
         pull-back of the matcher's dense point map in the reduced bases
         (``X_ij = Phi_j^T M_j Phi_i[T_ji]``, as correspondences ``C = I``, ``D = X_ij``).
         The user's point correspondences always enter as samples.
+    refine_size : int or None
+        Consistent refinement (:mod:`fmapflow.network.refine`, Consistent ZoomOut): the
+        network of every group grows from K = ``basis_size`` to this many eigenfunctions
+        per shape, and the upper levels re-synchronize the groups' representatives at this
+        size.  ``<= basis_size`` turns it off (the paper's network at K).  None: the
+        matcher's :attr:`~fmapflow.maps.matcher.Matcher.refine_size` (on for the spectral
+        matcher's near-isometric shapes, off for rigid/upright).  Stored resolved.
+    refine_step : int
+        Eigenfunctions added per refinement step.
+    refine_points : int
+        Farthest-point vertices per shape that the refinement's point maps run on.
+    refine_knn : int
+        Refinement pair graph within a group: each shape with its ``refine_knn`` nearest
+        group mates in D2 (both directions, connected); 0 = all pairs.
     seed : int
         Seed of every random choice of the run.
     """
@@ -100,6 +114,10 @@ class Config:
     latent_graph: str = "knn"
     latent_knn: int = 10
     initial: str = "samples"
+    refine_size: int | None = None
+    refine_step: int = 5
+    refine_points: int = 300
+    refine_knn: int = 10
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -109,9 +127,23 @@ class Config:
         if self.initial not in INITIAL_MAPS:
             raise InputError(f"unknown initial maps {self.initial!r}: use "
                              f"{' or '.join(INITIAL_MAPS)}")
+        if self.refine_step < 1 or self.refine_points < 10 or self.refine_knn < 0:
+            raise InputError("refine_step must be >= 1, refine_points >= 10 and refine_knn "
+                             f">= 0 (got {self.refine_step}, {self.refine_points}, "
+                             f"{self.refine_knn})")
         if self.latent_graph not in LATENT_GRAPHS:
             raise InputError(f"unknown latent graph {self.latent_graph!r}: use "
                              f"{' or '.join(LATENT_GRAPHS)}")
+
+    @property
+    def refining(self) -> bool:
+        """Whether the run refines its network beyond ``basis_size``."""
+        return (self.refine_size or 0) > self.basis_size
+
+    @property
+    def network_size(self) -> int:
+        """Eigenfunctions per shape of the stored network (after refinement)."""
+        return max(self.basis_size, self.refine_size or 0)
 
     @classmethod
     def default(cls, name: str):
@@ -129,3 +161,14 @@ class Config:
         data = json.loads(text)
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in known})
+
+
+def stored_network_size(config: dict) -> int:
+    """Eigenfunctions per shape of a store's network, from its recorded configuration
+    (stores made before ``refine_size`` existed were not refined)."""
+    return max(int(config["basis_size"]), int(config.get("refine_size") or 0))
+
+
+def stored_refined(config: dict) -> bool:
+    """Whether a store's network was refined (:attr:`Config.refining`)."""
+    return int(config.get("refine_size") or 0) > int(config["basis_size"])

@@ -420,3 +420,52 @@ def test_upright_matcher_runs_two_levels(client, chairs, tmp_path):
         err = np.linalg.norm(mesh.vertices[img] - mesh.vertices[true], axis=1)
         hits.append(err / np.sqrt(mesh.area) <= 0.10)
     assert float(np.mean(np.concatenate(hits))) > 0.6
+
+
+def test_refined_run_is_exactly_consistent_and_maps_well(client, chairs, finished, tmp_path):
+    """Consistent refinement on (K 20 -> 30): every stored map is 30 x 30, the composed
+    network is cycle-consistent to round-off across groups (all Y_i invertible), and the
+    transfer of the refined run is about as good as the unrefined one's."""
+    from fmapflow import open_store
+    from fmapflow.synth.chairs import true_correspondence
+    from fmapflow.synth.collection import load_truth
+
+    cfg = replace(CFG, refine_size=30, refine_step=5, refine_points=150)
+    store = tmp_path / "refined.zarr"
+    summary = run_collection(chairs / "shapes", store, config=cfg, client=client)
+    assert summary["finished"]
+    st = open_store(store)
+    assert st.config["refine_size"] == 30
+    net = st.network
+    assert net.Y.shape[1:] == (30, 30) and net.latent_dim == 30
+    g1 = RunStore(store).marker("levels/1/0")["summary"]
+    assert g1["refine"]["sizes"] == [25, 30] and g1["solved_latent_dim"] > 0
+    up = RunStore(store).marker("levels/2/0")["summary"]
+    assert up["refine"]["representatives"] > 2 and up["latent_dim"] == 30
+    groups = RunStore(store).meta["hierarchy"]["levels"][0]
+    ids = st.ids
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        i, j = rng.choice(groups[0], 2, replace=False)
+        k = int(rng.choice(groups[1]))
+        assert net.cycle_error(ids[i], ids[k], ids[j]) < 1e-8
+
+    def median_error(path):
+        s = open_store(path)
+        errs = []
+        for a in groups[0][:3]:
+            for b in groups[1][:3]:
+                sa, sb = ids[a], ids[b]
+                verts = np.arange(0, 300, 5)
+                out = s.transfer(sa, sb, verts)
+                true = true_correspondence(load_truth(chairs / "truth" / f"{sa}.npz"),
+                                           load_truth(chairs / "truth" / f"{sb}.npz"),
+                                           vertices=verts)
+                vb = s.mesh(sb).vertices
+                ok = true >= 0
+                errs.append(np.linalg.norm(vb[s.mesh(sb).map_vertex_ids(out[ok])]
+                                           - vb[s.mesh(sb).map_vertex_ids(true[ok])], axis=1)
+                            / np.sqrt(s.mesh(sb).area))
+        return float(np.median(np.concatenate(errs)))
+
+    assert median_error(store) < 1.5 * median_error(finished[0]) + 0.01

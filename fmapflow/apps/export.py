@@ -43,6 +43,7 @@ import numpy as np
 import trimesh
 from trimesh.exchange.ply import export_ply
 
+from ..config import stored_network_size
 from ..errors import InputError
 from ..evaluation.datasets import read_seg
 from ..geometry.mesh import read_trimesh
@@ -142,7 +143,7 @@ def estimate_bytes(st: StoredNetwork, pairs, shapes, *, ply_shapes=(),
                    coseg_shapes=()) -> int:
     """Bytes an export will write, about (from the stored vertex counts; faces ~ 2n)."""
     n = _row_counts(st)
-    K = int(st.config["basis_size"])
+    K = stored_network_size(st.config)
     L = int(st.network.Y.shape[1])
     digits = {s: len(str(max(c - 1, 0))) for s, c in n.items()}
     pair_fixed = 8 * K * K + 1500  # fmap, ids, counts, npy and zip headers

@@ -180,6 +180,19 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
                    help="what each level-1 pair gives (7): samples (the matched farthest-point "
                    "samples, paper 4.1) or dense (the pull-back of the matcher's dense point "
                    "map in the reduced bases; default %(default)s)")
+    r.add_argument("--refine-size", type=int, default=_D("refine_size"),
+                   help="consistent refinement (Consistent ZoomOut) of every group's network "
+                   "from K to this many eigenfunctions, and of the groups' representatives "
+                   "at the levels above; <= K turns it off (default: the matcher's choice, "
+                   "60 for spectral, off for rigid and upright)")
+    r.add_argument("--refine-step", type=int, default=_D("refine_step"),
+                   help="eigenfunctions added per refinement step (default %(default)s)")
+    r.add_argument("--refine-points", type=int, default=_D("refine_points"),
+                   help="farthest-point vertices per shape of the refinement's point maps "
+                   "(default %(default)s)")
+    r.add_argument("--refine-knn", type=int, default=_D("refine_knn"),
+                   help="refinement pairs: each shape with its k nearest group mates in D2 "
+                   "(0 = all pairs; default %(default)s)")
     r.add_argument("--pair-knn", type=int, default=_D("pair_knn"),
                    help="match each shape only with its k nearest group mates in D2 (both "
                    "directions; 0 = all ordered pairs of a group; default %(default)s)")

@@ -78,7 +78,8 @@ def score_generated(
     def shape_info(sid: str):
         if sid not in cache:
             cache[sid] = {
-                "basis": run.basis(sid), "vids": run.vertex_ids(sid), "mesh": run.mesh(sid),
+                "basis": run.basis(sid).truncated(int(cfg["basis_size"])),
+                "vids": run.vertex_ids(sid), "mesh": run.mesh(sid),
                 "truth": load_truth(truth_dir / f"{sid}.npz"), "samples": run.samples(sid),
             }
         return cache[sid]
@@ -99,7 +100,7 @@ def score_generated(
             if rows.size == 0:
                 continue
             tgt = T["mesh"]
-            maps = {"network": net.map(si, ti)}
+            maps = {"network": run.transfer_rows(si, ti, rows)}
             if baseline:
                 md = [prepare_matching(x["mesh"], x["samples"], matcher=cfg["matcher"],
                                        seed=cfg["seed"]) for x in (S, T)]
@@ -110,7 +111,7 @@ def score_generated(
                 # the matcher's own dense map (fmapflow match): what the network starts from
                 maps["match"] = dense_maps(md, np.array([[0, 1]]), vertices=[rows])[0]
             for name, X in maps.items():
-                if name == "match":
+                if name in ("match", "network"):
                     pred = X
                     if (pred < 0).any():  # no map: count as maximally wrong
                         pred = np.where(pred < 0, 0, pred)

@@ -95,6 +95,10 @@ class Matcher(ABC):
         gives the first K to the network.
     round_trip : float or None
         Default round-trip threshold (unit-area distance) of :func:`match_samples`.
+    refine_size : int
+        What ``Config.refine_size=None`` means for a run of this matcher: the consistent
+        refinement's final size (0: off), chosen from measurements on the collections
+        the matcher is for.
     stored_prefix : str or None
         Prefix of the per-shape arrays the workflow stores for the representatives of a
         level-1 group (None: nothing is stored; inter-latent tasks prepare again).
@@ -105,6 +109,7 @@ class Matcher(ABC):
     requires: ClassVar[Requirements] = Requirements()
     basis_size: ClassVar[int | None] = None
     round_trip: ClassVar[float | None] = None
+    refine_size: ClassVar[int] = 0
     stored_prefix: ClassVar[str | None] = None
 
     @abstractmethod

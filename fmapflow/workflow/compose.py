@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config import stored_network_size, stored_refined
 from .allocator import worker_task
 from .level1 import worker_name
 from .schema import NETWORK, level_path, network_path
@@ -62,7 +63,7 @@ def composed_maps(
         out_Y.append(np.einsum("ab,nbk->nak", Y[p][:, :La], sY))
         out_Yp.append(np.einsum("nkb,ba->nka", sYp, Yp[p][:La, :]))
     if not out_ids:
-        L, K = Y.shape[1], store.meta["config"]["basis_size"]
+        L, K = Y.shape[1], stored_network_size(store.meta.get("resolved") or store.meta["config"])
         return np.empty(0, np.int64), np.empty((0, L, K)), np.empty((0, K, L))
     return np.concatenate(out_ids), np.concatenate(out_Y), np.concatenate(out_Yp)
 
@@ -81,7 +82,11 @@ def compose_batch(store_path: str, batch: int, shapes: list[int], *deps: Any) ->
     # Y_i^+ is the pseudo-inverse of the composed Y_i (as in (6)); the product of the
     # per-level pseudo-inverses is one only approximately, and the exact one makes the
     # composed network cycle-consistent.
-    Yp = np.stack([np.linalg.pinv(y, rcond=PINV_RCOND) for y in Y]) if len(Y) else _
+    # A refined network's Y_i are invertible (K x K, condition up to ~1e3), and the exact
+    # pseudo-inverse must keep all of them; the cut is for the rank-deficient Y of (8).
+    refined = stored_refined(store.meta.get("resolved") or store.meta["config"])
+    rcond = 1e-9 if refined else PINV_RCOND
+    Yp = np.stack([np.linalg.pinv(y, rcond=rcond) for y in Y]) if len(Y) else _
     order = np.argsort(ids, kind="stable")
     summary = {"batch": batch, "n": int(len(ids)), "latent_dim": int(Y.shape[1]),
                "seconds": time.perf_counter() - t0, "worker": worker_name()}

@@ -19,6 +19,7 @@ from ..config import Config
 from ..errors import FmapflowError, InputError, ShapeError
 from ..geometry import compute_basis, load_shape, sample_vertices
 from ..geometry.descriptors import d2_descriptor
+from ..geometry.sampling import farthest_point_sample
 from ..log import get_logger
 from ..maps.correspondence import read_point_correspondences
 from ..maps.functional import point_correspondences
@@ -28,6 +29,7 @@ from ..maps.probe import AUTO
 from ..maps.registry import ShapeFacts, get_matcher
 from ..network.data import PairCorrespondences
 from ..network.grouping import latent_graph
+from ..network.refine import consistent_zoomout
 from ..network.solve import solve_single_level
 from .allocator import worker_task
 from .schema import LEVEL1, level_path
@@ -119,19 +121,29 @@ def probe_task(items: list[tuple[str, str]], manifold: list[bool], config: dict)
 
 
 # -- bases and samples --------------------------------------------------------------------
+def truncate_basis(basis, k: int):
+    """The first k eigenpairs of a basis."""
+    return replace(basis, evecs=basis.evecs[:, :k], evals=basis.evals[:k])
+
+
 def network_basis(shape, cfg: Config, matcher: Matcher):
     """(network basis with K = ``cfg.basis_size``, the matcher's larger basis or None).
 
     A matcher that wants more eigenpairs than the network (``Matcher.basis_size``) gets
     them from one eigensolve whose first K eigenpairs are the network's basis.
     """
-    if matcher.basis_size is not None:
-        big = compute_basis(shape, k=max(matcher.basis_size, cfg.basis_size), seed=cfg.seed,
-                            knn=cfg.knn, max_points=cfg.basis_points)
-        return replace(big, evecs=big.evecs[:, : cfg.basis_size],
-                       evals=big.evals[: cfg.basis_size]), big
-    return compute_basis(shape, k=cfg.basis_size, seed=cfg.seed, knn=cfg.knn,
-                         max_points=cfg.basis_points), None
+    b, big, _ = group_bases(shape, cfg, matcher)
+    return b, big
+
+
+def group_bases(shape, cfg: Config, matcher: Matcher):
+    """(basis with K = ``basis_size``, the matcher's basis or None, the stored basis with
+    ``Config.network_size`` eigenpairs): all from one eigensolve of the largest size."""
+    k = max(cfg.network_size, matcher.basis_size or 0)
+    full = compute_basis(shape, k=k, seed=cfg.seed, knn=cfg.knn, max_points=cfg.basis_points)
+    return (truncate_basis(full, cfg.basis_size),
+            full if matcher.basis_size is not None else None,
+            truncate_basis(full, cfg.network_size))
 
 
 @dataclass
@@ -142,6 +154,7 @@ class _Members:
     shapes: list = field(default_factory=list)
     bases: list = field(default_factory=list)
     bases_big: list = field(default_factory=list)
+    bases_net: list = field(default_factory=list)
     samples: list = field(default_factory=list)
     kept: list = field(default_factory=list)
     failed: list = field(default_factory=list)
@@ -155,7 +168,7 @@ def _load_members(store: RunStore, members: list[int], cfg: Config,
     for idx in members:
         try:
             s = load_shape(paths[idx], shape_id=ids[idx])
-            b, big = network_basis(s, cfg, matcher)
+            b, big, net = group_bases(s, cfg, matcher)
             smp = sample_vertices(s, cfg.samples, seed=cfg.seed)
         except (ShapeError, FmapflowError, np.linalg.LinAlgError, ValueError) as exc:
             reason = getattr(exc, "reason", None) or f"{type(exc).__name__}: {exc}"
@@ -165,6 +178,7 @@ def _load_members(store: RunStore, members: list[int], cfg: Config,
         out.shapes.append(s)
         out.bases.append(b)
         out.bases_big.append(big)
+        out.bases_net.append(net)
         out.samples.append(smp)
         out.kept.append(idx)
     return out
@@ -287,6 +301,27 @@ def _pullbacks(m: _Members, match_data, todo: np.ndarray) -> dict[tuple[int, int
     return out
 
 
+def refinement_points(shape, cfg: Config) -> np.ndarray:
+    """The vertices the consistent refinement's point maps run on (farthest points)."""
+    return farthest_point_sample(np.asarray(shape.vertices), min(cfg.refine_points,
+                                                                 shape.n_vertices),
+                                 seed=cfg.seed)
+
+
+def refine_group(store: RunStore, m: _Members, Y: np.ndarray, Yp: np.ndarray, cfg: Config):
+    """Consistent ZoomOut of a solved group from K = ``basis_size`` to ``refine_size``
+    (:func:`fmapflow.network.refine.consistent_zoomout`) on the D2 kNN pair graph."""
+    t0 = time.perf_counter()
+    ev = [np.asarray(b.evecs[: b.n_vertices])[refinement_points(s, cfg)]
+          for s, b in zip(m.shapes, m.bases_net, strict=True)]
+    d2 = store.root["shapes/d2"].oindex[np.asarray(m.kept)] if cfg.refine_knn else None
+    pairs = _group_pairs(len(m.kept), d2, cfg.refine_knn)
+    res = consistent_zoomout(ev, Y, Yp, pairs, k_end=cfg.refine_size, step=cfg.refine_step)
+    return res.Y, res.Y_pinv, {"pairs": int(len(pairs)), "sizes": res.sizes,
+                               "disagreement": res.residuals,
+                               "seconds": time.perf_counter() - t0}
+
+
 # -- representatives ------------------------------------------------------------------------
 def reps_count(cfg: Config) -> int:
     """Shapes per side so that side x side >= the pairs of (12)."""
@@ -336,7 +371,7 @@ def vertex_mass(shape, basis) -> np.ndarray:
 
 
 def _basis_arrays(m: _Members) -> dict[str, np.ndarray]:
-    bases = m.bases
+    bases = m.bases_net
     offsets = np.concatenate([[0], np.cumsum([b.n_vertices for b in bases])]).astype(np.int64)
     # file vertex id of every stored vertex (meshes may lose vertices to cleaning)
     vids = np.concatenate([
@@ -380,8 +415,8 @@ def solve_shape_group(
         raise FmapflowError(f"group {group}: every shape failed: {m.failed}")
     match_data = None
     if n == 1:
-        Y = np.eye(cfg.basis_size)[None]
-        Yp = np.eye(cfg.basis_size)[None]
+        Y = np.eye(cfg.network_size)[None]
+        Yp = np.eye(cfg.network_size)[None]
         stats: dict[str, Any] = {"pairs": 0}
     else:
         corr, match_data, stats = _correspondences(store, node, m, cfg)
@@ -394,7 +429,10 @@ def solve_shape_group(
             "recovery_iterations": r["recovery_iterations"],
             "extraction_seconds": r["extraction_seconds"],
             "extraction_iterations": r["extraction_iterations"],
+            "solved_latent_dim": int(Y.shape[1]),
         })
+        if cfg.refining:
+            Y, Yp, stats["refine"] = refine_group(store, m, Y, Yp, cfg)
     reps = choose(n, reps_count(cfg), [cfg.seed, 1, group])
     summary = {
         "level": 1, "group": group, "n": n, "latent_dim": int(Y.shape[1]),

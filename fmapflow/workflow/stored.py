@@ -24,12 +24,14 @@ from typing import Any
 
 import numpy as np
 
+from ..config import stored_network_size, stored_refined
 from ..errors import FmapflowError, InputError
 from ..geometry import Shape, load_shape
 from ..geometry.mesh import read_trimesh
 from ..maps.pairwise import match_shapes
 from ..maps.pointmap import fmap_to_pointmap
 from ..network.mapnet import MapNetwork
+from ..network.refine import latent_pointmap
 from .plainfiles import pair_stem, write_plain_npz, write_pointmap_csv
 from .schema import APP_CACHE, level_path, network_path
 from .store import RunStore
@@ -67,6 +69,10 @@ class StoredBasis:
     @property
     def n_points(self) -> int:
         return int(self.evecs.shape[0])
+
+    def truncated(self, k: int) -> StoredBasis:
+        """The first k eigenpairs (e.g. the unrefined K of a refined run)."""
+        return StoredBasis(evecs=self.evecs[:, :k], evals=self.evals[:k], mass=self.mass)
 
     @property
     def n_vertices(self) -> int:
@@ -121,7 +127,7 @@ def read_network(st: RunStore, *, verify: bool = True) -> MapNetwork:
         Ys.append(d["Y"])
         Yps.append(d["Y_pinv"])
     m = np.concatenate(members)
-    K = int(st.meta["config"]["basis_size"])
+    K = stored_network_size(st.meta.get("resolved") or st.meta["config"])
     return MapNetwork(
         Y=np.concatenate(Ys), Y_pinv=np.concatenate(Yps), basis_sizes=np.full(len(m), K),
         shape_ids=[ids[int(i)] for i in m],
@@ -322,7 +328,10 @@ class StoredNetwork:
 
         The image of vertex v is the target vertex whose spectral coordinates are nearest
         to ``X_st`` applied to v's (:func:`fmapflow.maps.pointmap.fmap_to_pointmap`,
-        ``method="nn"``).
+        ``method="nn"``); in a refined network (``refine_size``), the target vertex whose
+        latent coordinates (the values of the latent functions, ``Phi Y^+``) are nearest
+        to v's, the conversion the refinement itself uses
+        (:func:`fmapflow.network.refine.latent_pointmap`).
 
         Parameters
         ----------
@@ -339,10 +348,18 @@ class StoredNetwork:
         self.network  # noqa: B018 -- an unfinished run fails here, before any look-up
         self.locate(source), self.locate(target)
         rows = self._rows(source, vertices)
+        return self.vertex_ids(target)[self.transfer_rows(source, target, rows)]
+
+    def transfer_rows(self, source: str, target: str, rows) -> np.ndarray:
+        """:meth:`transfer` on stored-basis rows (cleaned-mesh vertex indices) -> rows."""
         bs, bt = self.basis(source), self.basis(target)
+        rows = np.asarray(rows, dtype=np.int64)
+        if stored_refined(self.config):
+            net = self.network
+            i, j = net.index(str(source)), net.index(str(target))
+            return latent_pointmap(bs.evecs[rows], net.Y_pinv[i], bt.evecs, net.Y_pinv[j])
         X = self.functional_map(source, target)
-        img = fmap_to_pointmap(X, bs.evecs[rows], bt.evecs, method="nn")
-        return self.vertex_ids(target)[img]
+        return fmap_to_pointmap(X, bs.evecs[rows], bt.evecs, method="nn")
 
     def match(self, source: str, target: str, vertices=None) -> np.ndarray:
         """The run's pairwise matcher alone, no network (``fmapflow match --store``).

@@ -23,10 +23,19 @@ from ..maps.matcher import MatchData
 from ..maps.registry import get_matcher
 from ..network.data import PairCorrespondences
 from ..network.interlatent import interlatent_map
+from ..network.refine import refine_members
 from ..network.solve import solve_single_level
 from .allocator import worker_task
 from .compose import PINV_RCOND, composed_maps
-from .level1 import EXTRACTION_TOL, choose, network_basis, pad_columns, reps_count, worker_name
+from .level1 import (
+    EXTRACTION_TOL,
+    choose,
+    network_basis,
+    pad_columns,
+    refinement_points,
+    reps_count,
+    worker_name,
+)
 from .schema import INIT, UPPER, init_path, level_path
 from .store import RunStore, open_task
 from .stored import StoredBasis
@@ -184,21 +193,26 @@ def _edge_problems(groups: _Level1Cache, pp, src, dst):
     matches = match_samples([d[2] for d in data], pairs)
     fwd: tuple[list, list, list] = ([], [], [])
     bwd: tuple[list, list, list] = ([], [], [])
+    # the sample correspondences determine K = basis_size functions (60 samples cannot
+    # fit a refined network's 60): (12) is posed on the first K of them, where the
+    # relation A X B = D holds as well (the refinement of the upper level does the rest)
+    k = groups.cfg.basis_size
     for (a, b), (li, lj), img in zip(pp, pairs, matches, strict=True):
         bi, smp_i, _ = data[li]
         bj, _, _ = data[lj]
+        bi, bj = bi.truncated(k), bj.truncated(k)
         img = np.asarray(img)
         keep = img >= 0  # unreliable matches are left out in both directions
         if not keep.any():
             continue
         src_pts, dst_pts = np.asarray(smp_i)[keep], img[keep]
         C, D = point_correspondences(bi, bj, src_pts, dst_pts)
-        fwd[0].append(dst_Yp[b])       # (K, L_nb)
-        fwd[1].append(src_Y[a] @ C)     # (L_member, m)
+        fwd[0].append(dst_Yp[b][:k])       # (K, L_nb)
+        fwd[1].append(src_Y[a][:, :k] @ C)  # (L_member, m)
         fwd[2].append(D)
         C, D = point_correspondences(bj, bi, dst_pts, src_pts)
-        bwd[0].append(src_Yp[a])
-        bwd[1].append(dst_Y[b] @ C)
+        bwd[0].append(src_Yp[a][:k])
+        bwd[1].append(dst_Y[b][:, :k] @ C)
         bwd[2].append(D)
     return fwd, bwd
 
@@ -326,6 +340,37 @@ def keep_member_spaces(
     return out, pinv, [len(e) for e in extra]
 
 
+def refine_upper(store: RunStore, level: int, group: int, Yp: np.ndarray, cfg: Config):
+    """Consistent refinement across the members of an upper-level group
+    (:func:`fmapflow.network.refine.refine_members`): point maps between representatives
+    of different members, ``cfg.refine_knn`` partners each (both directions)."""
+    t0 = time.perf_counter()
+    sub_groups = store.meta["hierarchy"]["levels"][level - 1][group]
+    cache = _Level1Cache(store, get_matcher(cfg.matcher), cfg)
+    evecs, pinvs, owner = [], [], []
+    for k, sub in enumerate(sub_groups):
+        reps = _representatives(store, level - 1, int(sub), cfg)
+        ids, _, rYp = composed_maps(store, level - 1, int(sub), reps)
+        for s, yp in zip(ids, rYp, strict=True):
+            mesh, basis, _ = cache.representative(cache.group_of[int(s)], int(s))
+            evecs.append(basis.evecs[refinement_points(mesh, cfg)])
+            pinvs.append(yp)
+            owner.append(k)
+    owner = np.asarray(owner)
+    rng = np.random.default_rng([cfg.seed, level, group, 7])
+    pairs = set()
+    for a in range(len(owner)):
+        others = np.flatnonzero(owner != owner[a])
+        for b in rng.choice(others, min(max(cfg.refine_knn, 1), len(others)), replace=False):
+            pairs |= {(a, int(b)), (int(b), a)}
+    pairs = np.array(sorted(pairs), dtype=np.int64)
+    Ybar, Ybar_pinv, residuals = refine_members(
+        evecs, pinvs, owner, Yp, pairs, latent_dim=cfg.network_size)
+    return Ybar, Ybar_pinv, {"representatives": len(owner), "pairs": int(len(pairs)),
+                             "disagreement": residuals,
+                             "seconds": time.perf_counter() - t0}
+
+
 @worker_task
 def solve_latent_group(
     store_path: str, level: int, group: int, config: dict, *deps: Any
@@ -371,6 +416,8 @@ def solve_latent_group(
                  "recovery_iterations": r["recovery_iterations"],
                  "extraction_seconds": r["extraction_seconds"],
                  "shared_latent_dim": int(res.Y.shape[1]), "kept_member_functions": added}
+        if cfg.refining:
+            Y, Yp, stats["refine"] = refine_upper(store, level, group, Yp, cfg)
     summary = {"level": level, "group": group, "n": n, "latent_dim": int(Y.shape[1]),
                "seconds": time.perf_counter() - t0, "worker": worker_name(), **stats}
     store.write_node(
