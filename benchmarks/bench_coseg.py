@@ -80,6 +80,9 @@ def _finished(store: Path) -> bool:
     return True
 
 
+RUN_ARGS: list[str] = []  # --run-args
+
+
 def build_network(input_dir: Path, store: Path, *, extra: list[str], build: bool) -> dict:
     """``fmapflow run --workers 1`` unless a finished store is there; returns timing."""
     if _finished(store):
@@ -88,7 +91,7 @@ def build_network(input_dir: Path, store: Path, *, extra: list[str], build: bool
         raise SystemExit(f"{store} is missing or unfinished (run without --no-build)")
     exe = Path(sys.executable).with_name("fmapflow")
     cmd = [str(exe), "-q", "run", "--input", str(input_dir), "--store", str(store),
-           "--workers", "1", *extra]
+           "--workers", "1", *extra, *RUN_ARGS]
     print("  $", " ".join(cmd), flush=True)
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True)
@@ -331,6 +334,8 @@ def main(argv=None) -> int:
     p.add_argument("--gen-matchers", nargs="+", default=["rigid", "upright"],
                    choices=["auto", *matcher_names()],
                    help="matchers of the generated chairs' networks (default rigid, upright)")
+    p.add_argument("--run-args", default="",
+                   help="extra options of every `fmapflow run`, e.g. '--refine-size 60'")
     p.add_argument("--gen-count", type=int, default=24)
     p.add_argument("--gen-seed", type=int, default=0)
     p.add_argument("--shrec-classes", nargs="+",
@@ -357,6 +362,7 @@ def main(argv=None) -> int:
     p.add_argument("--min-silhouette", type=float, default=None,
                    help="the one-part floor of the refined method (default: cosegment's)")
     args = p.parse_args(argv)
+    RUN_ARGS.extend(args.run_args.split())
     METHODS[:] = args.methods
     args.work.mkdir(parents=True, exist_ok=True)
     options = {"merge_effect": args.merge_effect,

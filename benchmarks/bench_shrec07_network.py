@@ -67,7 +67,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
-from fmapflow.config import Config  # noqa: E402
+from fmapflow.config import Config, refinement_defaults  # noqa: E402
 from fmapflow.evaluation.datasets import camel_gallop, data_root, shrec07_class  # noqa: E402
 from fmapflow.evaluation.geodesic import geodesic_distances  # noqa: E402
 from fmapflow.evaluation.metrics import (  # noqa: E402
@@ -115,6 +115,8 @@ DEFAULT_VARIANT = "orient_rt05"
 # 8 SHREC'07 humans and a network worse than (7) alone (0.50 vs 0.56-0.58 within 0.10);
 # 0.3 gives L = 37-39 and 0.61-0.63 (same measurement).  Used for (c).
 SIGMA_CUT = 0.3
+# how (9) chooses L (--latent-rank): a run's default on these manifold meshes is "gap"
+LATENT_RANK = ["gap"]
 PYFM_OPTIONS = {"M_init": 20, "nit": 8, "step": 5, "subsample": 1000, "weight_type": "icsm",
                 "isometric": True}
 
@@ -177,7 +179,8 @@ def run_network(shapes, pairs, matches):
     t0 = time.perf_counter()
     rec = recover_maps(corr)
     t1 = time.perf_counter()
-    lat = extract_latent(rec.X, corr.basis_sizes, sigma_cut=globals()["SIGMA_CUT"])
+    lat = extract_latent(rec.X, corr.basis_sizes, sigma_cut=globals()["SIGMA_CUT"],
+                         rank=LATENT_RANK[0])
     t2 = time.perf_counter()
     net = MapNetwork(Y=lat.Y, Y_pinv=lat.Y_pinv, basis_sizes=corr.basis_sizes)
     return {"corr": corr, "rec": rec, "net": net, "latent_dim": int(lat.latent_dim),
@@ -204,7 +207,9 @@ def zoomout_points(X, shapes, i, j, verts, k_end=60):
 
 def run_refined(shapes, res):
     """The run's consistent refinement (its defaults) of the network of ``res``."""
-    cfg = Config()
+    # a run's defaults on these meshes with the spectral matcher
+    size, _ = refinement_defaults(Config(matcher="spectral"), [True])
+    cfg = Config(matcher="spectral", refine_size=size)
     ev = [np.asarray(s["basis"].evecs[: s["mesh"].n_vertices])[
         farthest_point_sample(s["mesh"].vertices, cfg.refine_points, seed=cfg.seed)]
         for s in shapes]
@@ -500,11 +505,15 @@ def main(argv=None) -> int:
     ap.add_argument("--sigma-cut", type=float, default=None,
                     help=f"singular-value cut of (9) (default {SIGMA_CUT}; the paper and "
                     "`fmapflow run` use 0.1)")
+    ap.add_argument("--latent-rank", choices=["gap", "cut"], default="gap",
+                    help="how (9) chooses L (default %(default)s, as `fmapflow run` on "
+                    "manifold meshes; cut: the paper's)")
     ap.add_argument("--data", default=None)
     ap.add_argument("--cache-dir", default=None)
     ap.add_argument("--out", default="benchmarks/results/shrec07_network.json")
     ap.add_argument("--plot-dir", default="benchmarks/results")
     args = ap.parse_args(argv)
+    LATENT_RANK[0] = args.latent_rank
     if args.sigma_cut is not None:
         globals()["SIGMA_CUT"] = args.sigma_cut
     if args.quick:
@@ -530,7 +539,8 @@ def main(argv=None) -> int:
                     "symmetric flips count as errors; all ordered pairs of each class",
         "command": "taskset -c 1 .venv/bin/python benchmarks/bench_shrec07_network.py "
                    + " ".join(argv if argv is not None else sys.argv[1:]),
-        "sigma_cut": globals()["SIGMA_CUT"], "K_network": K_NET, "K_matcher": K_MATCH,
+        "sigma_cut": globals()["SIGMA_CUT"], "latent_rank": LATENT_RANK[0],
+        "K_network": K_NET, "K_matcher": K_MATCH,
         "samples": args.samples,
         "variants": VARIANTS, "default_variant": args.default_variant,
         "pyfm": PYFM_OPTIONS if pyfm_ok else "not installed (pip install pyfmaps)",

@@ -10,13 +10,16 @@ import json
 from dataclasses import asdict, dataclass, fields
 
 from .errors import InputError
-from .maps.registry import matcher_names
+from .maps.registry import get_matcher, matcher_names
 from .network.latent import MU, SIGMA_CUT
 
-__all__ = ["Config", "INITIAL_MAPS", "LATENT_GRAPHS"]
+__all__ = ["Config", "INITIAL_MAPS", "LATENT_GRAPHS", "LATENT_RANKS"]
 
 #: Graphs of latent-space pairs at upper levels.
 LATENT_GRAPHS = ("knn", "complete")
+#: How (9) chooses the latent dimension.
+LATENT_RANKS = ("gap", "cut")
+
 #: What the level-1 pairs give the recovery (7).
 INITIAL_MAPS = ("samples", "dense")
 
@@ -79,13 +82,18 @@ class Config:
         pull-back of the matcher's dense point map in the reduced bases
         (``X_ij = Phi_j^T M_j Phi_i[T_ji]``, as correspondences ``C = I``, ``D = X_ij``).
         The user's point correspondences always enter as samples.
+    latent_rank : {"gap", "cut"} or None
+        How (9) chooses the latent dimension of a level-1 group: ``"gap"``, the largest
+        relative gap of the singular values above ``sigma_cut`` (at K/2 or later,
+        :func:`fmapflow.network.latent.gap_rank`); ``"cut"``, all of them (the paper).
+        None: from the collection (:func:`refinement_defaults`).  Stored resolved.
     refine_size : int or None
         Consistent refinement (:mod:`fmapflow.network.refine`, Consistent ZoomOut): the
         network of every group grows from K = ``basis_size`` to this many eigenfunctions
         per shape, and the upper levels re-synchronize the groups' representatives at this
-        size.  ``<= basis_size`` turns it off (the paper's network at K).  None: the
-        matcher's :attr:`~fmapflow.maps.matcher.Matcher.refine_size` (on for the spectral
-        matcher's near-isometric shapes, off for rigid/upright).  Stored resolved.
+        size.  ``<= basis_size`` turns it off (the paper's network at K).  None: from the
+        run's matcher (:func:`refinement_defaults`: 60 for spectral, off for rigid and
+        upright).  Stored resolved.
     refine_step : int
         Eigenfunctions added per refinement step.
     refine_points : int
@@ -114,6 +122,7 @@ class Config:
     latent_graph: str = "knn"
     latent_knn: int = 10
     initial: str = "samples"
+    latent_rank: str | None = None
     refine_size: int | None = None
     refine_step: int = 5
     refine_points: int = 300
@@ -131,6 +140,9 @@ class Config:
             raise InputError("refine_step must be >= 1, refine_points >= 10 and refine_knn "
                              f">= 0 (got {self.refine_step}, {self.refine_points}, "
                              f"{self.refine_knn})")
+        if self.latent_rank is not None and self.latent_rank not in LATENT_RANKS:
+            raise InputError(f"unknown latent rank rule {self.latent_rank!r}: use "
+                             f"{' or '.join(LATENT_RANKS)}")
         if self.latent_graph not in LATENT_GRAPHS:
             raise InputError(f"unknown latent graph {self.latent_graph!r}: use "
                              f"{' or '.join(LATENT_GRAPHS)}")
@@ -161,6 +173,29 @@ class Config:
         data = json.loads(text)
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in known})
+
+
+def refinement_defaults(config: Config, manifold) -> tuple[int, str]:
+    """``(refine_size, latent_rank)`` of a run: the configuration's, or where it leaves
+    them to the data (None):
+
+    * ``refine_size``: the run matcher's :attr:`~fmapflow.maps.matcher.Matcher.refine_size`
+      (60 for spectral, the matcher of near-isometric collections; off for rigid and
+      upright).  Measured: +5 to +18 points within 0.10 on the SHREC'07 dev classes
+      (benchmarks/bench_shrec07_network.py), but on COSEG chairs (upright) the refined
+      network's co-segmentation fell from 0.97 to 0.31-0.43, and on generated chairs it
+      added nothing across groups.
+    * ``latent_rank``: ``"gap"`` when every shape is a single-component manifold mesh,
+      else ``"cut"``.  Measured: the gap rule lifts the unrefined SHREC'07 network from
+      0.58 to 0.68 and keeps COSEG's co-segmentation (0.975), while on generated chairs
+      (kNN bases) it kept 17 latent functions of a group and lost 6 points.
+    """
+    manifold_all = bool(len(manifold)) and all(bool(m) for m in manifold)
+    size = get_matcher(config.matcher).refine_size if config.refine_size is None else \
+        config.refine_size
+    rank = ("gap" if manifold_all else "cut") if config.latent_rank is None else \
+        config.latent_rank
+    return size, rank
 
 
 def stored_network_size(config: dict) -> int:

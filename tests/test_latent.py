@@ -381,3 +381,33 @@ def test_bad_options():
     for kw in ({"mu": -1.0}, {"rank_tol": 0.0}, {"gamma": 0.0}, {"sigma_cut": 1.5}):
         with pytest.raises(InputError):
             extract_latent(X, ks, **kw)
+
+
+def test_gap_rank_finds_the_largest_drop_after_the_smooth_head():
+    from fmapflow.network.latent import gap_rank
+
+    s = np.array([10.0, 1.0, 0.95, 0.9, 0.85, 0.5, 0.45])
+    assert gap_rank(s, 1) == 1  # 10 -> 1 is the largest drop overall
+    assert gap_rank(s, 2) == 5  # from position 2 on: 0.85 -> 0.5
+    assert gap_rank(s[:3], 5) == 3  # nothing to compare: keep all
+
+
+@pytest.mark.parametrize("kw", [
+    {"latent_dim": 10, "presence": 1.0, "outlier_fraction": 0.2},
+    {"latent_dim": 14, "presence": 0.8, "outlier_fraction": 0.2},  # partial: L > K
+    {"latent_dim": 8, "presence": 1.0, "outlier_fraction": 0.3},
+])
+def test_latent_dimension_from_the_spectral_gap_is_the_planted_rank(kw):
+    from fmapflow.network.solve import solve_single_level
+
+    for seed in range(2):
+        pn = planted_network(12, basis_size=10, seed=seed, **kw)
+        # a low cut lets noise values in; the gap still stops at the planted rank
+        res = solve_single_level(pn.corr, latent_rank="gap", sigma_cut=0.02)
+        assert res.latent.latent_dim == kw["latent_dim"]
+
+
+def test_latent_rank_rule_is_validated():
+    net, X, ks = planted_X(4, 5, 5, presence=1.0)
+    with pytest.raises(InputError, match="rank"):
+        initial_latent(X, ks, rank="elbow")

@@ -158,3 +158,27 @@ def test_refine_sizes_and_bad_input(planted):
     with pytest.raises(InputError, match="conversion"):
         consistent_zoomout(ev, planted["Y"], planted["Yp"], _pairs(), k_end=20,
                            conversion="nope")
+
+
+def test_refinement_defaults_follow_the_matcher_and_the_meshes():
+    from fmapflow.config import Config, refinement_defaults
+
+    assert refinement_defaults(Config(matcher="spectral"), [True, True]) == (60, "gap")
+    assert refinement_defaults(Config(matcher="rigid"), [True, True]) == (0, "gap")
+    assert refinement_defaults(Config(matcher="upright"), [True, False]) == (0, "cut")
+    assert refinement_defaults(Config(matcher="rigid", refine_size=45, latent_rank="cut"),
+                               [True]) == (45, "cut")
+    with pytest.raises(InputError, match="latent rank"):
+        Config(latent_rank="elbow")
+    with pytest.raises(InputError, match="refine_step"):
+        Config(refine_step=0)
+
+
+def test_gauge_alignment_keeps_the_maps_and_returns_to_the_reference():
+    from fmapflow.network.refine import align_gauge
+
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(40, 6))
+    Q = np.linalg.qr(rng.normal(size=(6, 6)))[0]
+    out = align_gauge(A @ Q, 3.0 * A)
+    assert np.allclose(out, 3.0 * A, atol=1e-10)

@@ -229,6 +229,7 @@ def _config_from(args: argparse.Namespace) -> Config:
         latent_graph=args.latent_graph, latent_knn=args.latent_knn, pair_knn=args.pair_knn,
         correspondences=args.correspondences, seed=args.seed, initial=args.initial,
         refine_size=args.refine_size, refine_step=args.refine_step,
+        latent_rank=args.latent_rank,
         refine_points=args.refine_points, refine_knn=args.refine_knn,
     )
 

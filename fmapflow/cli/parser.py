@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from .. import __version__
-from ..config import INITIAL_MAPS, LATENT_GRAPHS
+from ..config import INITIAL_MAPS, LATENT_GRAPHS, LATENT_RANKS
 from ..log import get_logger
 from ..maps.registry import MATCHERS
 from .commands import (
@@ -184,7 +184,11 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
                    help="consistent refinement (Consistent ZoomOut) of every group's network "
                    "from K to this many eigenfunctions, and of the groups' representatives "
                    "at the levels above; <= K turns it off (default: the matcher's choice, "
-                   "60 for spectral, off for rigid and upright)")
+                   "60 with the spectral matcher, off with rigid and upright)")
+    r.add_argument("--latent-rank", default=_D("latent_rank"), choices=LATENT_RANKS,
+                   help="how (9) chooses a group's latent dimension: gap (the largest gap of "
+                   "the singular values above the cut) or cut (all of them, the paper); "
+                   "default: gap for collections of manifold meshes, cut otherwise")
     r.add_argument("--refine-step", type=int, default=_D("refine_step"),
                    help="eigenfunctions added per refinement step (default %(default)s)")
     r.add_argument("--refine-points", type=int, default=_D("refine_points"),

@@ -96,9 +96,9 @@ class Matcher(ABC):
     round_trip : float or None
         Default round-trip threshold (unit-area distance) of :func:`match_samples`.
     refine_size : int
-        What ``Config.refine_size=None`` means for a run of this matcher: the consistent
-        refinement's final size (0: off), chosen from measurements on the collections
-        the matcher is for.
+        The consistent refinement's size in a run of this matcher when the configuration
+        leaves it to the data (0: off): a matcher for near-isometric shapes (spectral)
+        refines; the others do not (measured in ``Config.refine_size``).
     stored_prefix : str or None
         Prefix of the per-shape arrays the workflow stores for the representatives of a
         level-1 group (None: nothing is stored; inter-latent tasks prepare again).

@@ -32,8 +32,6 @@ class SpectralMatcher(Matcher):
     basis_size = 100
     # SHREC'07: the network improves most with it (benchmarks/results/shrec07_network.json)
     round_trip = 0.05
-    # consistent refinement to 60 eigenfunctions: +5 to +18 points within 0.10 on the
-    # SHREC'07 dev classes (benchmarks/bench_shrec07_network.py, "refined")
     refine_size = 60
 
     def prepare(self, shape: Shape, samples: np.ndarray, *, basis: Basis | None = None,

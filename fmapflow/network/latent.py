@@ -246,8 +246,9 @@ def _check_X(X: np.ndarray, basis_sizes) -> tuple[np.ndarray, np.ndarray]:
 
 def _top_singular(
     X: np.ndarray, sigma_cut: float, *, oversample: int = 10, power: int = 2, seed: int = 0
-) -> tuple[np.ndarray, np.ndarray]:
-    """Singular values ``>= sigma_cut * sigma_max`` of X and their right singular vectors.
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Singular values ``>= sigma_cut * sigma_max`` of X, their right singular vectors,
+    and the largest singular value below the cut (0 if none).
 
     Randomized range finder with power iterations (Halko, Martinsson & Tropp 2011), with the
     sketch size doubled until the smallest computed singular value falls below the cut, so
@@ -270,11 +271,28 @@ def _top_singular(
             break
         k *= 2
     keep = s >= sigma_cut * s[0]
-    return s[keep], Vt[keep]
+    below = s[~keep]
+    return s[keep], Vt[keep], float(below[0]) if below.size else 0.0
+
+
+def gap_rank(sigma: np.ndarray, lowest: int) -> int:
+    """The number of singular values before the largest relative gap ``s_l / s_(l+1)``,
+    among ``l >= lowest`` (``len(sigma)`` if there is no gap to look at).
+
+    A network of shapes that share L latent functions has a rank-L ``X*`` up to noise: the
+    largest drop of the spectrum marks L.  ``lowest`` keeps the first few values (the
+    smooth functions every shape shares, far above the rest) from being taken for it.
+    """
+    s = np.asarray(sigma, dtype=np.float64)
+    lo = max(int(lowest), 1)
+    if s.size <= lo:
+        return int(s.size)
+    ratios = s[lo - 1: -1] / np.maximum(s[lo:], _TINY)
+    return lo + int(np.argmax(ratios))
 
 
 def initial_latent(
-    X: np.ndarray, basis_sizes, *, sigma_cut: float = SIGMA_CUT
+    X: np.ndarray, basis_sizes, *, sigma_cut: float = SIGMA_CUT, rank: str = "cut"
 ) -> tuple[np.ndarray, np.ndarray]:
     """Initialization (9): ``(Y_1 ... Y_N) = Sigma^(1/2) V^T`` from the SVD of X*.
 
@@ -284,6 +302,10 @@ def initial_latent(
     basis_sizes : array_like of int, shape (N,)
     sigma_cut : float
         Singular values below ``sigma_cut * sigma_max`` are dropped; the rest give L.
+    rank : {"cut", "gap"}
+        ``"cut"``: L counts every value above the cut (the paper).  ``"gap"``: L is the
+        position of the largest relative gap among those values, at ``K_min / 2`` or later
+        (:func:`gap_rank`).
 
     Returns
     -------
@@ -296,7 +318,13 @@ def initial_latent(
         raise InputError(f"sigma_cut must be in (0, 1), got {sigma_cut}")
     if not np.any(X):
         raise InputError("X is zero: no map to factor")
-    s, Vt = _top_singular(X, sigma_cut)
+    if rank not in ("cut", "gap"):
+        raise InputError(f"rank must be 'cut' or 'gap', got {rank!r}")
+    s, Vt, s_next = _top_singular(X, sigma_cut)
+    if rank == "gap":
+        # the drop after the last kept value counts too (an exact rank-L network)
+        L = min(gap_rank(np.append(s, s_next), int(np.ceil(ks.min() / 2))), s.size)
+        s, Vt = s[:L], Vt[:L]
     Y = _unstack_cols(np.sqrt(s)[:, None] * Vt, ks.size)
     return Y * _colmask(ks, Y.shape[2]), s
 
@@ -498,6 +526,7 @@ def extract_latent(
     max_iter: int = 50,
     tol: float = 1e-4,
     init: str = "jd",
+    rank: str = "cut",
     rank_tol: float = 1e-2,
     support_tol: float = 0.1,
     cg_iter: int = 30,
@@ -529,6 +558,8 @@ def extract_latent(
     init : {"jd", "svd"}
         ``"svd"``: (9) only.  ``"jd"``: (9) followed by the common un-mixing rotation
         (joint diagonalization of the shapes' Gram matrices, see the module docstring).
+    rank : {"cut", "gap"}
+        How (9) chooses L (:func:`initial_latent`).
     rank_tol : float
         Relative singular-value threshold of the numerical rank of each ``Y_i``.
     support_tol : float
@@ -551,7 +582,7 @@ def extract_latent(
     say = log.info if verbose else log.debug
     colmask = _colmask(ks, K)
 
-    Y, sigma = initial_latent(X, ks, sigma_cut=sigma_cut)
+    Y, sigma = initial_latent(X, ks, sigma_cut=sigma_cut, rank=rank)
     L = Y.shape[1]
     say("latent extraction: N=%d K=%d L=%d (sigma %.3g..%.3g)", N, K, L, sigma[0], sigma[-1])
     if init == "jd":

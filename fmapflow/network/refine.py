@@ -171,6 +171,37 @@ def latent_pointmap(evecs_src: np.ndarray, Y_pinv_src: np.ndarray, evecs_tgt: np
                         np.asarray(evecs_tgt)[:, :kt] @ Y_pinv_tgt)
 
 
+def align_gauge(A: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``A Q`` with the orthogonal ``Q`` (M x M) that brings the latent functions of ``A``
+    closest to those of ``target`` (orthogonal Procrustes).
+
+    The maps ``A_j A_i^+`` do not change under a common right factor, so the latent basis
+    of a synchronization is only defined up to a rotation: the eigenvectors of a nearly
+    degenerate null space come out mixed.  The applications read the latent functions
+    themselves (co-segmentation clusters them, shape differences compare them), so the
+    refined basis is rotated to the one it refines.
+
+    Parameters
+    ----------
+    A : ndarray, shape (R, M)
+        Stacked latent bases (rows: shapes' coefficients).
+    target : ndarray, shape (R, L)
+        The same rows of the reference basis (``L <= M``; zero-padded to M).
+
+    Returns
+    -------
+    ndarray, shape (R, M)
+        ``c A Q``, with the common scale c of ``target`` (maps do not see it either).
+    """
+    M = A.shape[1]
+    T = np.zeros((A.shape[0], M))
+    L = min(M, target.shape[1])
+    T[:, :L] = target[:, :L]
+    U, _, Vt = np.linalg.svd(A.T @ T)
+    scale = np.linalg.norm(T) / max(np.linalg.norm(A), 1e-300)
+    return scale * (A @ (U @ Vt))
+
+
 def _point_maps(E: list[np.ndarray], pairs: np.ndarray) -> list[np.ndarray]:
     """``T_ji`` for every pair (i, j): nearest row of ``E[i]`` for every row of ``E[j]``."""
     return [nearest_rows(E[j], E[i]) for i, j in pairs]
@@ -224,6 +255,7 @@ def consistent_zoomout(
     schedule = refine_sizes(k0, k_end, step) if sizes is None else [int(s) for s in sizes]
     Y, Yp, pairs = _check(evecs, Y, Y_pinv, pairs, max(schedule, default=k0))
     N, k = len(evecs), k0
+    Yp0 = Yp
     sizes, residuals = [], []
     for k_next in schedule:
         if conversion == "latent":
@@ -241,12 +273,18 @@ def consistent_zoomout(
             w = 1.0 / (1.0 + (r / max(np.median(r), 1e-12)) ** 2)
             A = synchronize(C, pairs, N, k_next, weights=w)
             r = _disagreement(C, A, pairs)
+        k = k_next
         Yp = A
         Y = np.stack([np.linalg.pinv(a, rcond=1e-6) for a in A])
-        k = k_next
         sizes.append(k)
         residuals.append(float(np.sum(w * r) / np.sum(w)))
         log.debug("consistent zoomout: K=%d, disagreement %.3f", k, residuals[-1])
+    if sizes:
+        # in the gauge of the network it refines (padded with zeros beyond K0)
+        ref = np.zeros((N, k, Yp0.shape[2]))
+        ref[:, : Yp0.shape[1]] = Yp0
+        Yp = align_gauge(Yp.reshape(N * k, -1), ref.reshape(N * k, -1)).reshape(N, k, -1)
+        Y = np.stack([np.linalg.pinv(a, rcond=1e-6) for a in Yp])
     return RefineResult(Y=Y, Y_pinv=Yp, sizes=sizes, residuals=residuals,
                         time=time.perf_counter() - t0)
 
@@ -349,6 +387,12 @@ def refine_members(
             if reweight:
                 w = 1.0 / (1.0 + (r / max(np.median(r), 1e-12)) ** 2)
         residuals.append(float(np.sum(w * r) / np.sum(w)))
+    # in the gauge of the group's (8) basis: one rotation for all members (see align_gauge)
+    B0 = [np.asarray(member_pinv[k][: L[k]], dtype=np.float64) for k in range(n)]
+    A = np.concatenate([Y_pinv[a] @ B[owner[a]] for a in range(len(owner))])
+    ref = np.concatenate([Y_pinv[a] @ B0[owner[a]] for a in range(len(owner))])
+    Q = np.linalg.lstsq(A, align_gauge(A, ref), rcond=None)[0]
+    B = [b @ Q for b in B]
     Yp = np.zeros((n, Lmax, latent_dim))
     Ybar = np.zeros((n, latent_dim, Lmax))
     for k in range(n):

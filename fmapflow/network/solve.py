@@ -61,6 +61,7 @@ def solve_single_level(
     sigma_cut: float = SIGMA_CUT,
     mu: float = MU,
     extraction_tol: float | None = None,
+    latent_rank: str = "cut",
 ) -> SingleLevelResult:
     """Low-rank recovery (7) of the network matrix, then its latent bases (8)-(9).
 
@@ -78,6 +79,10 @@ def solve_single_level(
         Truncation of (9) and orthogonality weight of (8).
     extraction_tol : float, optional
         Stopping tolerance of (8) (default: :func:`~fmapflow.network.latent.extract_latent`'s).
+    latent_rank : {"cut", "gap"}
+        How (9) chooses the latent dimension: every singular value above the cut (the
+        paper), or the largest spectral gap among them
+        (:func:`~fmapflow.network.latent.gap_rank`).
 
     Returns
     -------
@@ -89,7 +94,8 @@ def solve_single_level(
     log.debug("recovery (%s): %d iterations, converged=%s, %.2f s", method, rec.iterations,
               rec.converged, t1 - t0)
     extra = {} if extraction_tol is None else {"tol": extraction_tol}
-    lat = extract_latent(rec.X, corr.basis_sizes, sigma_cut=sigma_cut, mu=mu, **extra)
+    lat = extract_latent(rec.X, corr.basis_sizes, sigma_cut=sigma_cut, mu=mu,
+                         rank=latent_rank, **extra)
     t2 = time.perf_counter()
     log.debug("extraction: latent dimension %d, %d iterations, %.2f s", lat.latent_dim,
               lat.iterations, t2 - t1)

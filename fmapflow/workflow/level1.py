@@ -421,7 +421,8 @@ def solve_shape_group(
     else:
         corr, match_data, stats = _correspondences(store, node, m, cfg)
         res = solve_single_level(corr, tol=LEVEL1_TOL, sigma_cut=cfg.sigma_cut, mu=cfg.mu,
-                                 extraction_tol=EXTRACTION_TOL)
+                                 extraction_tol=EXTRACTION_TOL,
+                                 latent_rank=cfg.latent_rank or "cut")
         Y, Yp = res.Y, res.Y_pinv
         r = res.report
         stats.update({

@@ -32,13 +32,13 @@ from distributed import Client, LocalCluster, as_completed
 from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
-from ..config import Config
+from ..config import Config, refinement_defaults
 from ..errors import FmapflowError, InputError
 from ..geometry.mesh import find_shape_files
 from ..log import get_logger, quiet_dask
 from ..maps.correspondence import read_point_correspondences
 from ..maps.probe import AUTO, resolve_matcher, spread_indices
-from ..maps.registry import ShapeFacts, get_matcher
+from ..maps.registry import ShapeFacts
 from ..network.grouping import levels_for
 from ..network.hierarchy import Hierarchy, plan_hierarchy
 from . import tasks
@@ -274,7 +274,8 @@ def _resolve(client, store: RunStore, cfg: Config, d2: np.ndarray,
     if cfg.matcher != "auto" or not AUTO.n_shapes:
         facts = [ShapeFacts(id=i, manifold=m) for i, m in zip(ids, manifold, strict=True)]
         return _with_refinement(replace(cfg, levels=levels,
-                                        matcher=resolve_matcher(cfg.matcher, facts)))
+                                        matcher=resolve_matcher(cfg.matcher, facts)),
+                                manifold)
     paths = store.meta["shapes"]["paths"]
     pick = spread_indices(d2, AUTO.n_shapes, seed=cfg.seed)
     fut = client.submit(tasks.probe_task, [(ids[k], paths[k]) for k in pick], manifold,
@@ -283,14 +284,14 @@ def _resolve(client, store: RunStore, cfg: Config, d2: np.ndarray,
     store.set_meta(matcher_probe={"matcher": res["matcher"], "seconds": res["seconds"],
                                   **(res["probe"] or {})})
     log.info("matcher probe: %s in %.1f s", res["matcher"], res["seconds"])
-    return _with_refinement(replace(cfg, levels=levels, matcher=res["matcher"]))
+    return _with_refinement(replace(cfg, levels=levels, matcher=res["matcher"]), manifold)
 
 
-def _with_refinement(cfg: Config) -> Config:
-    """``refine_size=None`` resolved to the run matcher's choice."""
-    if cfg.refine_size is not None:
-        return cfg
-    return replace(cfg, refine_size=get_matcher(cfg.matcher).refine_size)
+def _with_refinement(cfg: Config, manifold: list[bool]) -> Config:
+    """``refine_size`` and ``latent_rank`` left to the data (None) resolved by
+    :func:`fmapflow.config.refinement_defaults` from the scanned meshes."""
+    size, rank = refinement_defaults(cfg, manifold)
+    return replace(cfg, refine_size=size, latent_rank=rank)
 
 
 def _scan(client, store: RunStore, ids: list[str], paths: list[str], cfg: Config, *,
