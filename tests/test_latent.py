@@ -411,3 +411,18 @@ def test_latent_rank_rule_is_validated():
     net, X, ks = planted_X(4, 5, 5, presence=1.0)
     with pytest.raises(InputError, match="rank"):
         initial_latent(X, ks, rank="elbow")
+
+
+def test_joint_diagonalization_updates_agree():
+    """The dense-product and the row-update rounds are two implementations of one sweep."""
+    rng = np.random.default_rng(8)
+    L = 23
+    Q = np.linalg.qr(rng.normal(size=(L, L)))[0]
+    E = [1e-2 * rng.normal(size=(L, L)) for _ in range(4)]
+    A = np.stack([Q @ np.diag(rng.random(L)) @ Q.T + e + e.T for e in E])
+    Od, sd = joint_diagonalize(A, update="dense", warm_start=False)
+    Op, sp = joint_diagonalize(A, update="pairs", warm_start=False)
+    assert sd == sp and np.allclose(Od, Op, atol=1e-12)
+    assert np.allclose(Op.T @ Op, np.eye(L), atol=1e-12)
+    with pytest.raises(ValueError, match="update"):
+        joint_diagonalize(A, update="fast")

@@ -12,8 +12,15 @@ import numpy as np
 __all__ = ["joint_diagonalize"]
 
 
+# Above this L the rounds update the touched rows and columns (O(N L^2) per round, O(N L^3)
+# per sweep) instead of one dense product (O(N L^3) per round, O(N L^4) per sweep):
+# benchmarks/bench_jointdiag.py measures both.
+DENSE_MAX_L = 64
+
+
 def joint_diagonalize(
-    A: np.ndarray, *, tol: float = 1e-6, max_sweeps: int = 100, warm_start: bool = True
+    A: np.ndarray, *, tol: float = 1e-6, max_sweeps: int = 100, warm_start: bool = True,
+    update: str = "auto",
 ) -> tuple[np.ndarray, int]:
     """Orthogonal joint approximate diagonalization of symmetric matrices (Jacobi rotations).
 
@@ -37,6 +44,11 @@ def joint_diagonalize(
         Start from the eigenvectors of a fixed random combination ``sum_i w_i A_i``, which
         are already the answer for exactly jointly diagonalizable input with distinct
         eigenvalue profiles; the sweeps then only polish.
+    update : {"auto", "dense", "pairs"}
+        How a round applies its rotations: one dense ``R^T A R`` product (fast at small L
+        through BLAS), or the 2 x 2 updates of the touched rows and columns (the cost of a
+        sweep grows as L^3 instead of L^4); "auto" takes "dense" up to
+        :data:`DENSE_MAX_L`.  Both give the same rotations.
 
     Returns
     -------
@@ -46,6 +58,9 @@ def joint_diagonalize(
     """
     A = np.array(A, dtype=float)
     N, L, _ = A.shape
+    if update not in ("auto", "dense", "pairs"):
+        raise ValueError(f"update must be 'auto', 'dense' or 'pairs', got {update!r}")
+    dense = update == "dense" or (update == "auto" and L <= DENSE_MAX_L)
     O = np.eye(L)
     if warm_start and L > 1:
         w = np.random.default_rng(12345).standard_normal(N)
@@ -66,15 +81,28 @@ def joint_diagonalize(
             theta = 0.25 * np.arctan2(2.0 * g12, g11 - g22)
             c, s = np.cos(theta), np.sin(theta)
             biggest = max(biggest, float(np.abs(s).max()))
-            # one dense product per round: at L ~ 30 BLAS beats updating only the touched
-            # rows and columns by fancy indexing (about twice as fast)
-            Rm = np.eye(L)
-            Rm[p, p] = c
-            Rm[q, q] = c
-            Rm[p, q] = -s
-            Rm[q, p] = s
-            A = Rm.T[None] @ A @ Rm[None]
-            O = O @ Rm
+            if dense:
+                # one dense product per round: at L ~ 30 BLAS beats updating only the
+                # touched rows and columns by fancy indexing (about twice as fast)
+                Rm = np.eye(L)
+                Rm[p, p] = c
+                Rm[q, q] = c
+                Rm[p, q] = -s
+                Rm[q, p] = s
+                A = Rm.T[None] @ A @ Rm[None]
+                O = O @ Rm
+                continue
+            # R^T A R with R[p,p] = R[q,q] = c, R[q,p] = s, R[p,q] = -s.  A is symmetric,
+            # so R^T A R = R^T (R^T A)^T: two row updates (rows are contiguous; gathering
+            # columns is several times slower)
+            for _side in range(2):
+                Ap, Aq = A[:, p, :], A[:, q, :]
+                A[:, p, :] = c[None, :, None] * Ap + s[None, :, None] * Aq
+                A[:, q, :] = c[None, :, None] * Aq - s[None, :, None] * Ap
+                A = np.ascontiguousarray(np.swapaxes(A, 1, 2))
+            Op, Oq = O[:, p], O[:, q]
+            O[:, p] = c[None, :] * Op + s[None, :] * Oq
+            O[:, q] = c[None, :] * Oq - s[None, :] * Op
         if biggest < tol:
             break
     return O, sweeps
