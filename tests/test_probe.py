@@ -135,17 +135,3 @@ def test_an_auto_run_keeps_the_probe_in_the_store(tmp_path):
     assert probe["matcher"] in ("rigid", "upright")
     assert {s["matcher"] for s in probe["scores"]} == {"rigid", "upright"}
     assert len(probe["shapes"]) == 5 and probe["seconds"] > 0
-
-
-def test_probe_neighbourhoods_keep_cycles_within_one_kind_of_shape():
-    from fmapflow.maps.probe import probe_neighbourhoods
-
-    rng = np.random.default_rng(0)
-    centres = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]])
-    kind = np.repeat(np.arange(4), 8)
-    X = centres[kind] + 0.1 * rng.normal(size=(32, 2))
-    idx, triples = probe_neighbourhoods(X, 12, size=3, seed=1)
-    assert len(idx) == 12 and len({int(kind[k]) for k in idx}) == 4  # spread over kinds
-    assert len(triples) == 4 * 6  # every rotation and direction of each neighbourhood
-    for t in triples:
-        assert len({int(kind[idx[p]]) for p in t}) == 1

@@ -1,9 +1,8 @@
 """Choosing the matcher from the data: a cheap probe of every applicable matcher.
 
-``matcher="auto"`` runs :class:`ProbePolicy`: on a few shapes of the collection (in a run:
-D2 neighbourhoods spread over it, :func:`probe_neighbourhoods`), each applicable
-registered matcher computes its dense point maps around 3-cycles ``i -> j -> k -> i``
-(within one neighbourhood), and is scored without ground truth:
+``matcher="auto"`` runs :class:`ProbePolicy`: on a few shapes spread over the collection,
+each applicable registered matcher computes its dense point maps around random 3-cycles
+``i -> j -> k -> i``, and is scored without ground truth:
 
 * **cycle consistency**: the fraction of source points that come back within
   ``tol * sqrt(area)`` of where they started after the three maps (wrong maps seldom
@@ -25,7 +24,6 @@ and the choice are logged and kept in the run's store (``fmapflow status --json`
 
 from __future__ import annotations
 
-import itertools
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -48,7 +46,7 @@ from .registry import (
 )
 
 __all__ = ["AUTO", "ProbePolicy", "ProbeScore", "choose_matcher", "probe_matchers",
-           "probe_neighbourhoods", "resolve_matcher", "spread_indices"]
+           "resolve_matcher", "spread_indices"]
 
 log = get_logger("fmapflow.maps.probe")
 
@@ -87,43 +85,6 @@ def spread_indices(descriptors: np.ndarray, n: int, *, seed: int = 0) -> list[in
         chosen.append(nxt)
         dist = np.minimum(dist, np.linalg.norm(X - X[nxt], axis=1))
     return sorted(chosen)
-
-
-def probe_neighbourhoods(descriptors: np.ndarray, n_shapes: int, *, size: int = 3,
-                         seed: int = 0) -> tuple[list[int], list[tuple[int, int, int]]]:
-    """The probe as D2 neighbourhoods: ``n_shapes // size`` seeds spread over the
-    collection (:func:`spread_indices`), each with its ``size - 1`` nearest shapes in D2.
-
-    The network maps like to like (level-1 groups are D2 neighbourhoods), so the probe's
-    3-cycles stay inside one neighbourhood: cycles through three different kinds of shape
-    (a human, a plane, a dog) defeat every matcher and would score noise.
-
-    Returns
-    -------
-    indices : list of int
-        The probe's shapes (sorted rows of ``descriptors``).
-    triples : list of (int, int, int)
-        3-cycles as positions in ``indices``: every rotation and direction of every
-        3-subset of each neighbourhood.
-    """
-    X = np.asarray(descriptors, dtype=float)
-    size = max(3, int(size))
-    seeds = spread_indices(X, max(1, int(n_shapes) // size), seed=seed)
-    hoods = []
-    for s in seeds:
-        d = np.linalg.norm(X - X[s], axis=1)
-        d[s] = -1.0
-        hoods.append([int(k) for k in np.argsort(d, kind="stable")[:size]])
-    indices = sorted({k for h in hoods for k in h})
-    if len(indices) < 3:
-        return indices, []
-    pos = {k: p for p, k in enumerate(indices)}
-    triples: set[tuple[int, int, int]] = set()
-    for h in hoods:
-        for a, b, c in itertools.permutations([pos[k] for k in h], 3):
-            if len({a, b, c}) == 3:
-                triples.add((a, b, c))
-    return indices, sorted(triples)
 
 
 def _triples(n: int, count: int, rng) -> list[tuple[int, int, int]]:
@@ -195,7 +156,6 @@ def probe_matchers(
     tol: float = 0.05,
     samples: int = 60,
     seed: int = 0,
-    triples: Sequence[tuple[int, int, int]] | None = None,
 ) -> list[ProbeScore]:
     """Score matchers on 3-cycles of ``shapes`` (module docstring), in ``names`` order.
 
@@ -213,9 +173,6 @@ def probe_matchers(
         Unit-area distance within which a cycle "comes back" or a target point is covered.
     samples : int
         Farthest-point samples per shape (the matchers' own; the coverage test points).
-    triples : sequence of (i, j, k), optional
-        The 3-cycles (positions in ``shapes``, e.g. :func:`probe_neighbourhoods`'s),
-        instead of ``cycles`` random ones.
 
     Returns
     -------
@@ -224,9 +181,7 @@ def probe_matchers(
     shapes = list(shapes)
     if len(shapes) < 3:
         raise InputError(f"the matcher probe needs at least 3 shapes, got {len(shapes)}")
-    if triples is None:
-        triples = _triples(len(shapes), cycles, np.random.default_rng(seed))
-    triples = [tuple(int(x) for x in t) for t in triples]
+    triples = _triples(len(shapes), cycles, np.random.default_rng(seed))
     out = []
     for name in names:
         rng = np.random.default_rng([seed, 1])
@@ -274,8 +229,7 @@ class ProbePolicy(MatcherPolicy):
         manifold = all(f.manifold for f in facts)
         return [n for n in names if manifold or not get_matcher(n).requires.manifold]
 
-    def choose(self, facts: Sequence[ShapeFacts], shapes: Sequence[Shape] | None = None,
-               triples: Sequence[tuple[int, int, int]] | None = None) -> str:
+    def choose(self, facts: Sequence[ShapeFacts], shapes: Sequence[Shape] | None = None) -> str:
         facts = list(facts)
         if not facts:
             raise InputError("choose_matcher: no shapes given")
@@ -283,7 +237,7 @@ class ProbePolicy(MatcherPolicy):
             log.info("matcher probe: fewer than 3 shapes; choosing from the topology")
             return TopologyPolicy().choose(facts)
         names = self.candidates(facts)
-        scores = probe_matchers(shapes, names, triples=triples, **self.options)
+        scores = probe_matchers(shapes, names, **self.options)
         if not scores:
             return TopologyPolicy().choose(facts)
         chosen = scores[0]

@@ -91,8 +91,7 @@ def scan_batch(items: list[tuple[str, str]], config: dict) -> list[dict[str, Any
 
 # -- the matcher probe (matcher="auto") --------------------------------------------------
 @worker_task
-def probe_task(items: list[tuple[str, str]], manifold: list[bool], config: dict,
-               triples: list | None = None) -> dict:
+def probe_task(items: list[tuple[str, str]], manifold: list[bool], config: dict) -> dict:
     """Choose the run's matcher by the ``auto`` policy (:data:`fmapflow.maps.probe.AUTO`).
 
     Parameters
@@ -102,8 +101,6 @@ def probe_task(items: list[tuple[str, str]], manifold: list[bool], config: dict,
     manifold : list of bool
         For every shape of the collection: single-component manifold mesh (the scan's).
     config : dict
-    triples : list of (int, int, int), optional
-        The 3-cycles, as positions in ``items`` (default: random ones).
 
     Returns
     -------
@@ -111,17 +108,14 @@ def probe_task(items: list[tuple[str, str]], manifold: list[bool], config: dict,
         ``{"matcher", "probe": scores and choice (or None), "seconds"}``.
     """
     t0 = time.perf_counter()
-    shapes, pos = [], {}
-    for k, (sid, path) in enumerate(items):
+    shapes = []
+    for sid, path in items:
         try:
             shapes.append(load_shape(path, shape_id=sid))
-            pos[k] = len(shapes) - 1
         except (ShapeError, FmapflowError) as exc:  # the scan kept it; a probe can skip it
             log.warning("matcher probe: skipping %s (%s)", sid, exc)
-    if triples is not None:  # cycles through a shape that failed to load are dropped
-        triples = [tuple(pos[x] for x in t) for t in triples if all(x in pos for x in t)]
     facts = [ShapeFacts(id=str(k), manifold=bool(m)) for k, m in enumerate(manifold)]
-    name = AUTO.choose(facts, shapes, triples=triples or None)
+    name = AUTO.choose(facts, shapes)
     probe = getattr(AUTO, "last", None)
     return {"matcher": name, "probe": probe, "seconds": time.perf_counter() - t0}
 

@@ -37,7 +37,7 @@ from ..errors import FmapflowError, InputError
 from ..geometry.mesh import find_shape_files
 from ..log import get_logger, quiet_dask
 from ..maps.correspondence import read_point_correspondences
-from ..maps.probe import AUTO, probe_neighbourhoods, resolve_matcher
+from ..maps.probe import AUTO, resolve_matcher, spread_indices
 from ..maps.registry import ShapeFacts
 from ..network.grouping import levels_for
 from ..network.hierarchy import Hierarchy, plan_hierarchy
@@ -277,10 +277,9 @@ def _resolve(client, store: RunStore, cfg: Config, d2: np.ndarray,
                                         matcher=resolve_matcher(cfg.matcher, facts)),
                                 manifold)
     paths = store.meta["shapes"]["paths"]
-    pick, triples = probe_neighbourhoods(d2, AUTO.n_shapes, seed=cfg.seed)
+    pick = spread_indices(d2, AUTO.n_shapes, seed=cfg.seed)
     fut = client.submit(tasks.probe_task, [(ids[k], paths[k]) for k in pick], manifold,
-                        asdict(cfg), triples, pure=False,
-                        key=f"probe-{uuid.uuid4().hex[:8]}")
+                        asdict(cfg), pure=False, key=f"probe-{uuid.uuid4().hex[:8]}")
     res = fut.result()
     store.set_meta(matcher_probe={"matcher": res["matcher"], "seconds": res["seconds"],
                                   **(res["probe"] or {})})
