@@ -135,3 +135,22 @@ def test_an_auto_run_keeps_the_probe_in_the_store(tmp_path):
     assert probe["matcher"] in ("rigid", "upright")
     assert {s["matcher"] for s in probe["scores"]} == {"rigid", "upright"}
     assert len(probe["shapes"]) == 5 and probe["seconds"] > 0
+
+
+def test_a_refined_matcher_needs_no_margin(monkeypatch):
+    """The probe scores pairwise maps; a matcher whose runs are refined (spectral) wins on
+    the higher score alone, another dearer one only by the margin."""
+    import fmapflow.maps.probe as probe
+
+    def fake(shapes, names, **kw):
+        vals = {"rigid": 0.144, "upright": 0.15, "spectral": 0.157}
+        return [probe.ProbeScore(n, 0.5, 0.5, 0.1, vals[n], 3, 0.0) for n in names]
+
+    monkeypatch.setattr(probe, "probe_matchers", fake)
+    facts = [ShapeFacts(str(k), True) for k in range(3)]
+    from types import SimpleNamespace
+
+    shapes = [SimpleNamespace(id=str(k)) for k in range(3)]
+    assert ProbePolicy(["rigid", "upright"]).choose(facts, shapes) == "rigid"
+    assert ProbePolicy(["rigid", "spectral"]).choose(facts, shapes) == "spectral"
+    assert ProbePolicy(["rigid", "upright", "spectral"]).choose(facts, shapes) == "spectral"

@@ -209,7 +209,8 @@ class ProbePolicy(MatcherPolicy):
         Shapes in the probe.
     margin : float
         A dearer matcher is chosen only when its score exceeds the best of the cheaper
-        ones by more than this fraction of it.
+        ones by more than this fraction of it (:meth:`margin_of`: not for a matcher
+        whose runs are refined, which needs only the higher score).
     **options
         Of :func:`probe_matchers`.
     """
@@ -221,6 +222,14 @@ class ProbePolicy(MatcherPolicy):
         self.margin = margin
         self.options = options
         self.last: dict | None = None
+
+    def margin_of(self, name: str) -> float:
+        """The margin a dearer matcher must beat: none for a matcher whose runs are
+        refined (:attr:`~fmapflow.maps.matcher.Matcher.refine_size`), because the probe
+        scores the pairwise maps and the refinement adds what it cannot see.  Measured on
+        SHREC'07 humans (2 groups): spectral 0.157 against rigid 0.144 on the probe, but
+        the network within 0.10 .753 / .670 (same group / across) against .341 / .278."""
+        return 0.0 if get_matcher(name).refine_size > 0 else self.margin
 
     def candidates(self, facts: Sequence[ShapeFacts]) -> list[str]:
         order = self.preference or ("rigid", "upright", "spectral")
@@ -242,7 +251,7 @@ class ProbePolicy(MatcherPolicy):
             return TopologyPolicy().choose(facts)
         chosen = scores[0]
         for s in scores[1:]:  # cheapest first: a dearer matcher must be clearly better
-            if s.score > chosen.score * (1.0 + self.margin):
+            if s.score > chosen.score * (1.0 + self.margin_of(s.matcher)):
                 chosen = s
         self.last = {"chosen": chosen.matcher, "shapes": [s.id for s in shapes],
                      "scores": [s.as_dict() for s in scores]}
