@@ -86,3 +86,29 @@ def test_bad_requests_are_named(run):
         st.match(st.ids[0], st.ids[1], [10**8])
     assert main(["-q", "match", "--store", str(store), "--source", st.ids[0]]) == 1
     assert main(["-q", "match", str(root / "coll" / "shapes" / f"{st.ids[0]}.obj")]) == 1
+
+
+def test_repeated_matches_reuse_the_prepared_shapes(run, monkeypatch):
+    """The store's match keeps the matcher's per-shape data of recent shapes: the same
+    answers as a fresh preparation, each shape prepared once, and a bounded cache."""
+    import fmapflow.maps.pairwise as pairwise
+    import fmapflow.workflow.stored as stored
+
+    _, store = run
+    st = fmapflow.open_store(store)
+    ids = st.ids
+    fresh = {(a, b): fmapflow.open_store(store).match(a, b, [0, 7, 30])
+             for a in ids for b in ids if a != b}
+    calls = []
+    real = pairwise.prepare_matching
+
+    def counting(shape, *args, **kw):
+        calls.append(shape.id)
+        return real(shape, *args, **kw)
+
+    monkeypatch.setattr(pairwise, "prepare_matching", counting)
+    monkeypatch.setattr(stored, "MATCH_CACHE_SHAPES", 3)
+    for (a, b), ref in fresh.items():
+        np.testing.assert_array_equal(st.match(a, b, [0, 7, 30]), ref)
+        assert len(st._match_cache) <= 3
+    assert len(calls) < 2 * len(fresh)  # reused, not prepared twice per call

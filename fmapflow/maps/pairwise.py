@@ -7,6 +7,8 @@ ids of their files.
 
 from __future__ import annotations
 
+from collections.abc import MutableMapping
+
 import numpy as np
 
 from ..errors import InputError
@@ -54,6 +56,7 @@ def match_shapes(
     seed: int = 0,
     source_samples: np.ndarray | None = None,
     target_samples: np.ndarray | None = None,
+    cache: MutableMapping | None = None,
 ) -> tuple[np.ndarray, str]:
     """The matcher's dense map from ``source`` to ``target``.
 
@@ -69,6 +72,11 @@ def match_shapes(
     source_samples, target_samples : ndarray, optional
         Use these sample vertices (cleaned-mesh ids) instead of farthest-point samples --
         a run's stored samples reproduce its matcher exactly.
+    cache : mutable mapping, optional
+        The matcher's per-shape data by ``(shape id, matcher)``, filled and reused (e.g.
+        an :class:`collections.OrderedDict` that the caller bounds): repeated calls on the
+        same shapes then prepare each once (the spectral matcher's bases and
+        descriptors are most of a call's time).  One cache per set of samples (a run's).
 
     Returns
     -------
@@ -81,8 +89,16 @@ def match_shapes(
     name = choose_matcher([source, target]) if matcher == "auto" else matcher
     smp = [sample_vertices(s, samples, seed=seed) if given is None else np.asarray(given)
            for s, given in ((source, source_samples), (target, target_samples))]
-    data = [prepare_matching(s, m, matcher=name, seed=seed)
-            for s, m in zip((source, target), smp, strict=True)]
+    data = []
+    for s, m in zip((source, target), smp, strict=True):
+        key = (s.id, name)
+        if cache is not None and key in cache:
+            data.append(cache[key])
+            continue
+        d = prepare_matching(s, m, matcher=name, seed=seed)
+        if cache is not None:
+            cache[key] = d
+        data.append(d)
     if vertices is None:
         rows = np.arange(source.n_vertices)
     else:

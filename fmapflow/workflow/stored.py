@@ -17,6 +17,7 @@ array([ 12,  40, 311])
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -135,6 +136,11 @@ def read_network(st: RunStore, *, verify: bool = True) -> MapNetwork:
     )
 
 
+#: Shapes whose matching data :meth:`StoredNetwork.match` keeps (tens of MB each for the
+#: spectral matcher's 100-eigenpair bases on large meshes).
+MATCH_CACHE_SHAPES = 8
+
+
 class StoredNetwork:
     """A run store opened for reading (use :func:`open_store`).
 
@@ -150,6 +156,8 @@ class StoredNetwork:
         self._verify = verify
         self._located: dict[str, tuple[int, int, int]] = {}
         self._file_vertices: dict[str, int] = {}
+        # the matcher's per-shape data of the last shapes matched (see match)
+        self._match_cache: OrderedDict = OrderedDict()
 
     def __repr__(self) -> str:
         return f"<StoredNetwork {self.path} ({len(self.ids)} shapes)>"
@@ -384,7 +392,9 @@ class StoredNetwork:
             self.mesh(source, check=True), self.mesh(target, check=True),
             matcher=cfg["matcher"], vertices=vertices, samples=int(cfg["samples"]),
             seed=int(cfg["seed"]), source_samples=self.samples(source),
-            target_samples=self.samples(target))
+            target_samples=self.samples(target), cache=self._match_cache)
+        while len(self._match_cache) > MATCH_CACHE_SHAPES:  # least recently added first
+            self._match_cache.popitem(last=False)
         return img
 
     def pointwise_map(self, source: str, target: str) -> np.ndarray:
