@@ -270,7 +270,7 @@ def consistent_zoomout(
         A = synchronize(C, pairs, N, k_next, weights=w)
         r = _disagreement(C, A, pairs)
         if reweight:
-            w = 1.0 / (1.0 + (r / max(np.median(r), 1e-12)) ** 2)
+            w = _pair_weights(r)
             A = synchronize(C, pairs, N, k_next, weights=w)
             r = _disagreement(C, A, pairs)
         k = k_next
@@ -287,6 +287,12 @@ def consistent_zoomout(
         Y = np.stack([np.linalg.pinv(a, rcond=1e-6) for a in Yp])
     return RefineResult(Y=Y, Y_pinv=Yp, sizes=sizes, residuals=residuals,
                         time=time.perf_counter() - t0)
+
+
+def _pair_weights(r: np.ndarray) -> np.ndarray:
+    """``1 / (1 + (r / median r)^2)``: pairs that disagree with the synchronized maps count
+    less (both refinements reweight this way)."""
+    return 1.0 / (1.0 + (r / max(float(np.median(r)), 1e-12)) ** 2)
 
 
 def _disagreement(C: np.ndarray, A: np.ndarray, pairs: np.ndarray) -> np.ndarray:
@@ -385,7 +391,7 @@ def refine_members(
                 / max(np.linalg.norm(Y_pinv[b] @ B[owner[b]]), 1e-300)
                 for p, (a, b) in enumerate(pairs)])
             if reweight:
-                w = 1.0 / (1.0 + (r / max(np.median(r), 1e-12)) ** 2)
+                w = _pair_weights(r)
         residuals.append(float(np.sum(w * r) / np.sum(w)))
     # in the gauge of the group's (8) basis: one rotation for all members (see align_gauge)
     B0 = [np.asarray(member_pinv[k][: L[k]], dtype=np.float64) for k in range(n)]

@@ -63,7 +63,7 @@ def composed_maps(
         out_Y.append(np.einsum("ab,nbk->nak", Y[p][:, :La], sY))
         out_Yp.append(np.einsum("nkb,ba->nka", sYp, Yp[p][:La, :]))
     if not out_ids:
-        L, K = Y.shape[1], stored_network_size(store.meta.get("resolved") or store.meta["config"])
+        L, K = Y.shape[1], stored_network_size(store.run_config)
         return np.empty(0, np.int64), np.empty((0, L, K)), np.empty((0, K, L))
     return np.concatenate(out_ids), np.concatenate(out_Y), np.concatenate(out_Yp)
 
@@ -84,8 +84,7 @@ def compose_batch(store_path: str, batch: int, shapes: list[int], *deps: Any) ->
     # composed network cycle-consistent.
     # A refined network's Y_i are invertible (K x K, condition up to ~1e3), and the exact
     # pseudo-inverse must keep all of them; the cut is for the rank-deficient Y of (8).
-    refined = stored_refined(store.meta.get("resolved") or store.meta["config"])
-    rcond = 1e-9 if refined else PINV_RCOND
+    rcond = 1e-9 if stored_refined(store.run_config) else PINV_RCOND
     Yp = np.stack([np.linalg.pinv(y, rcond=rcond) for y in Y]) if len(Y) else _
     order = np.argsort(ids, kind="stable")
     summary = {"batch": batch, "n": int(len(ids)), "latent_dim": int(Y.shape[1]),

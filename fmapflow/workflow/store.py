@@ -209,6 +209,12 @@ class RunStore:
                 "Use another --store, or --overwrite to start again."
             )
 
+    @property
+    def run_config(self) -> dict[str, Any]:
+        """The run's configuration as resolved (``matcher``, ``levels``, refinement
+        chosen), or as given while the run has not resolved it yet."""
+        return dict(self.meta.get("resolved") or self.meta["config"])
+
     def set_meta(self, **items: Any) -> None:
         """Update root metadata (driver only, never while tasks run)."""
         meta = dict(self.root.attrs["fmapflow"])

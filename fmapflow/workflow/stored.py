@@ -128,7 +128,7 @@ def read_network(st: RunStore, *, verify: bool = True) -> MapNetwork:
         Ys.append(d["Y"])
         Yps.append(d["Y_pinv"])
     m = np.concatenate(members)
-    K = stored_network_size(st.meta.get("resolved") or st.meta["config"])
+    K = stored_network_size(st.run_config)
     return MapNetwork(
         Y=np.concatenate(Ys), Y_pinv=np.concatenate(Yps), basis_sizes=np.full(len(m), K),
         shape_ids=[ids[int(i)] for i in m],
@@ -175,7 +175,7 @@ class StoredNetwork:
     @property
     def config(self) -> dict[str, Any]:
         """The resolved configuration of the run (``matcher`` and ``levels`` chosen)."""
-        return dict(self.meta.get("resolved") or self.meta["config"])
+        return self.store.run_config
 
     @property
     def ids(self) -> list[str]:
