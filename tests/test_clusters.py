@@ -356,7 +356,7 @@ def test_daskcluster_matches_spec_builder(operator):
 
 
 def test_manifests_use_dask_subcommands():
-    for name in ("daskcluster.yaml", "daskjob.yaml", "driver-job.yaml",
+    for name in ("daskcluster.yaml", "daskjob.yaml", "daskjob-s3.yaml", "driver-job.yaml",
                  "legacy/scheduler.yaml", "legacy/worker.yaml"):
         for doc in yaml.safe_load_all((K8S / name).read_text()):
             for args in _args(doc):
@@ -409,6 +409,35 @@ def test_operator_pods(operator):
     assert f"tcp://{svc}:8786" in drv["command"]
 
 
+def test_object_storage_daskjob(operator):
+    """daskjob-s3.yaml: the job pod runs `fmapflow run` on s3:// URLs with no data volume,
+    and the workers (which write the store) get the same credentials Secret as the driver;
+    apart from that its cluster is daskjob.yaml's."""
+    ctl = pytest.importorskip("dask_kubernetes.operator.controller.controller")
+    job, ref = _load("daskjob-s3.yaml"), _load("daskjob.yaml")
+    name = job["metadata"]["name"]
+    pod = ctl.build_job_pod_spec(name, name, "science", job["spec"]["job"]["spec"], {}, {})
+    c = _container(pod["spec"], "job")
+    args = build_parser().parse_args(c["args"][1:])
+    assert args.input.startswith("s3://") and args.store.startswith("s3://")
+    assert "volumes" not in pod["spec"] and "volumeMounts" not in c
+    secret = c["envFrom"]
+    worker = _container(job["spec"]["cluster"]["spec"]["worker"]["spec"], "worker")
+    assert worker["envFrom"] == secret == [{"secretRef": {"name": "fmapflow-s3"}}]
+    assert {m["mountPath"] for m in worker["volumeMounts"]} == {"/tmp"}
+    # the rest of the cluster is the volume-based DaskJob's
+    mine = yaml.safe_load(yaml.safe_dump(job["spec"]["cluster"]["spec"]))
+    theirs = yaml.safe_load(yaml.safe_dump(ref["spec"]["cluster"]["spec"]))
+    for spec in (mine, theirs):
+        w = _container(spec["worker"]["spec"], "worker")
+        w.pop("envFrom", None)
+        w["volumeMounts"] = [m for m in w["volumeMounts"] if m["name"] != "data"]
+        spec["worker"]["spec"]["volumes"] = [v for v in spec["worker"]["spec"]["volumes"]
+                                             if v["name"] != "data"]
+        spec["scheduler"]["service"]["selector"].pop("dask.org/cluster-name")
+    assert mine == theirs
+
+
 def _schema_errors(value, schema: dict, path: str = "spec") -> list[str]:
     """Type, required and unknown-field errors of ``value`` under a CRD's structural
     schema (an unknown field is not rejected by the API server but silently dropped)."""
@@ -451,7 +480,7 @@ def _crd_spec_schema(operator, kind: str) -> dict:
     return version["schema"]["openAPIV3Schema"]["properties"]["spec"]
 
 
-@pytest.mark.parametrize("name", ["daskcluster.yaml", "daskjob.yaml"])
+@pytest.mark.parametrize("name", ["daskcluster.yaml", "daskjob.yaml", "daskjob-s3.yaml"])
 def test_manifest_matches_crd_schema(operator, name):
     doc = _load(name)
     assert doc["apiVersion"] == "kubernetes.dask.org/v1"

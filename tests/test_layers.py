@@ -1,7 +1,7 @@
 """The package's layering stays true: every module imports only from its own layer or below.
 
 geometry -> maps -> network -> config -> workflow -> apps -> synth -> demos -> cli; the base
-modules (errors, log, conventions, io) are below everything and ``evaluation`` (metrics,
+modules (errors, log, conventions, io, locations) are below everything and ``evaluation`` (metrics,
 loaders, plots) sits beside the workflow.  The package root (``fmapflow/__init__.py``, the
 public API) may import anything.  Also: function-local imports only for heavy optional
 back-ends, no module over ~700 lines, and no import cycle between sub-packages.
@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1] / "fmapflow"
 
 #: Rank of each top-level module or sub-package: a module may import ranks <= its own.
 LAYERS = {
-    "errors": 0, "log": 0, "conventions": 0, "io": 0,
+    "errors": 0, "log": 0, "conventions": 0, "io": 0, "locations": 0,
     "geometry": 1,
     "maps": 2,
     "network": 3,

@@ -209,6 +209,66 @@ def test_wait_waits_until_the_holder_releases_the_lock(run, tmp_path, live_pid, 
     assert not lock.exists()
 
 
+def _stamp(seconds_ago: float) -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(time.time() - seconds_ago))
+
+
+def _write_beating_lock(store: Path, *, host: str, pid: int, seconds_ago: float) -> Path:
+    lock = _write_lock(store, pid, host=host)
+    info = json.loads(lock.read_text())
+    lock.write_text(json.dumps({**info, "token": "other", "heartbeat": _stamp(seconds_ago),
+                                "stale_after": 600}))
+    return lock
+
+
+def test_a_lock_with_a_fresh_heartbeat_is_held_whatever_the_host(run, tmp_path):
+    shapes, store = run
+    copy = _copy(store, tmp_path)
+    _write_beating_lock(copy, host="pod-3.invalid", pid=1, seconds_ago=30)
+    assert fmapflow.run_status(copy)["running"]["stale"] is False
+    with pytest.raises(InputError, match=r"on host pod-3.invalid .*; last heartbeat 3\d s ago "
+                                         r"\(stale after 600 s without one\)"):
+        fmapflow.run_collection(shapes, copy, config=CFG, workers=1)
+    assert json.loads((copy / LOCK).read_text())["token"] == "other"
+
+
+@pytest.mark.parametrize("host", ["pod-3.invalid", None])
+def test_a_lock_whose_heartbeat_stopped_is_taken_over(run, tmp_path, caplog, host):
+    """Another host's dead run, or this container restarted with the same pid (1) alive."""
+    shapes, store = run
+    copy = _copy(store, tmp_path)
+    _write_beating_lock(copy, host=host or socket.gethostname(), pid=1, seconds_ago=3600)
+    assert fmapflow.run_status(copy)["running"]["stale"] is True
+    with caplog.at_level(logging.WARNING, logger="fmapflow"):
+        summary = fmapflow.run_collection(shapes, copy, config=CFG, workers=1)
+    assert summary["finished"]
+    assert "taking over the lock of a run that is no longer running (held by pid 1" in caplog.text
+    assert not (copy / LOCK).exists()
+
+
+def test_the_holder_renews_its_heartbeat_and_notices_a_lost_lock(tmp_path, monkeypatch,
+                                                                 caplog):
+    import fmapflow.workflow.lock as wlock
+
+    monkeypatch.setattr(wlock, "HEARTBEAT_SECONDS", 0.2)
+    store = tmp_path / "s.zarr"
+    with caplog.at_level(logging.ERROR, logger="fmapflow"), wlock.store_lock(store) as lock:
+        first = json.loads(lock.read_text())
+        assert first["heartbeat"] == first["started"] and first["token"]
+        deadline = time.time() + 10
+        while json.loads(lock.read_text())["heartbeat"] == first["started"]:
+            assert time.time() < deadline, "the heartbeat was not renewed"
+            time.sleep(0.1)
+        now = json.loads(lock.read_text())
+        assert now["token"] == first["token"] and now["started"] == first["started"]
+        lock.write_text(json.dumps({**now, "token": "someone else"}))  # taken over
+        deadline = time.time() + 10
+        while "taken over by another run" not in caplog.text:
+            assert time.time() < deadline, "the lost lock was not noticed"
+            time.sleep(0.1)
+    assert json.loads(lock.read_text())["token"] == "someone else"  # not removed: not ours
+
+
 def test_run_wait_option():
     args = fmapflow.cli.build_parser().parse_args(
         ["run", "--input", "x", "--store", "y", "--wait"])

@@ -13,10 +13,11 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 WORKDIR /tmp/build
 COPY pyproject.toml README.md ./
 COPY fmapflow ./fmapflow
-# with its dependencies: dask[diagnostics] (bokeh, the dashboard on 8787) and tqdm; the
-# build fails if the dashboard could not be served
-RUN pip install . && rm -rf /tmp/build \
-    && python -c "import bokeh, distributed.dashboard.scheduler, tqdm"
+# with its dependencies: dask[diagnostics] (bokeh, the dashboard on 8787) and tqdm, and
+# s3fs for s3:// inputs and stores (kubernetes/daskjob-s3.yaml); the build fails if the
+# dashboard could not be served
+RUN pip install ".[s3]" && rm -rf /tmp/build \
+    && python -c "import bokeh, distributed.dashboard.scheduler, tqdm, s3fs"
 
 RUN useradd --create-home --uid 10001 --user-group fmapflow \
     && mkdir -p /data && chown fmapflow:fmapflow /data

@@ -47,7 +47,6 @@ from matplotlib import colormaps
 
 from ..errors import InputError
 from ..evaluation.datasets import read_seg
-from ..geometry.mesh import read_trimesh
 from ..log import get_logger
 from ..workflow.store import jsonable
 from ..workflow.stored import StoredNetwork
@@ -74,7 +73,6 @@ def shape_coseg_inputs(st: StoredNetwork, shape_id: str) -> dict[str, Any]:
         ``vertices`` / ``faces``, ``source_face_ids`` (or None) and ``n_file_faces``.
     """
     basis = st.basis(shape_id)
-    path = st.shape_path(shape_id)
     shape = st.mesh(shape_id, check=True)
     V, F = np.asarray(shape.vertices), np.asarray(shape.faces)
     Phi = basis.evecs
@@ -87,7 +85,7 @@ def shape_coseg_inputs(st: StoredNetwork, shape_id: str) -> dict[str, Any]:
     if shape.source_face_ids is None:
         n_file = shape.n_faces
     else:  # the loaded triangle list, trailing removed faces included
-        n_file = int(len(read_trimesh(Path(path)).faces))
+        n_file = int(len(st.mesh_file(shape_id).faces))
     return {"coeffs": coeffs, "edges": edges, "weights": weights, "lengths": lengths,
             "areas": fa, "evals": np.asarray(basis.evals, dtype=float), "vertices": V,
             "faces": F, "source_face_ids": shape.source_face_ids, "n_file_faces": n_file}
@@ -122,7 +120,10 @@ def truth_part_names(st: StoredNetwork, ids, labels, inputs) -> dict[int, str]:
     names: dict[str, int] = {}  # every root's names, numbered: roots may have own tables
     unnamed = 2**40  # a ground-truth label missing from its table
     for sid, lab in zip(ids, labels, strict=True):
-        root = Path(st.shape_path(sid)).parent.parent
+        path = st.shape_path(sid)
+        if not isinstance(path, Path):  # a URL: label tables are read from local folders
+            continue
+        root = path.parent.parent
         if root not in tables:
             tables[root] = None
             if (root / TABLE_FILE).is_file():

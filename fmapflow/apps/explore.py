@@ -36,6 +36,7 @@ import numpy as np
 from ..errors import FmapflowError, InputError
 from ..evaluation.datasets import read_seg
 from ..geometry import mean_curvature
+from ..locations import is_url
 from ..log import get_logger
 from ..workflow.store import RunStore
 from ..workflow.stored import StoredNetwork
@@ -103,6 +104,8 @@ def _store(store) -> StoredNetwork:
     if isinstance(store, StoredNetwork):
         return store
     if isinstance(store, RunStore):
+        return StoredNetwork(store)
+    if is_url(store):
         return StoredNetwork(store)
     p = Path(store)
     if not p.exists():

@@ -46,7 +46,6 @@ from trimesh.exchange.ply import export_ply
 from ..config import stored_network_size
 from ..errors import InputError
 from ..evaluation.datasets import read_seg
-from ..geometry.mesh import read_trimesh
 from ..log import get_logger
 from ..workflow.schema import level_path
 from ..workflow.stored import StoredNetwork
@@ -303,7 +302,7 @@ def export_run(store, out, *, pairs=None, to: str | None = None, all_pairs: bool
     written_ply = []
     if ply:
         for s in meshes:
-            fm = read_trimesh(st.shape_path(s))
+            fm = st.mesh_file(s)
             written_ply.append(write_ply(out / "meshes" / f"{s}.ply", fm.vertices, fm.faces,
                                          vertex_colours=colours[s][: len(fm.vertices)]))
     written_seg = []
@@ -313,7 +312,7 @@ def export_run(store, out, *, pairs=None, to: str | None = None, all_pairs: bool
             log.warning("export: no co-segmentation for %d shapes (%s) in %s", len(missing),
                         ", ".join(missing[:5]) + (", ..." if len(missing) > 5 else ""), cdir)
         for s in cshapes:
-            fm = read_trimesh(st.shape_path(s))
+            fm = st.mesh_file(s)
             lab = read_seg(cdir / f"{s}.seg", n_faces=len(fm.faces))
             pal = R.label_palette(int(cdoc.get("n_parts", int(lab.max()) + 1)))
             col = np.where((lab >= 0)[:, None], pal[np.clip(lab, 0, len(pal) - 1)], np.nan)

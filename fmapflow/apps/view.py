@@ -34,7 +34,6 @@ import numpy as np
 
 from ..errors import InputError
 from ..evaluation.datasets import read_seg
-from ..geometry.mesh import read_trimesh
 from ..geometry.sampling import farthest_point_sample
 from ..log import get_logger
 from ..workflow.stored import StoredNetwork
@@ -137,7 +136,7 @@ def _face_labels(st: StoredNetwork, shape, folder: Path) -> np.ndarray | None:
     path = folder / f"{shape.id}.seg"
     if not path.is_file():
         return None
-    lab = read_seg(path, n_faces=len(read_trimesh(st.shape_path(shape.id)).faces))
+    lab = read_seg(path, n_faces=len(st.mesh_file(shape.id).faces))
     src = shape.source_face_ids
     return lab if src is None else lab[np.asarray(src, dtype=np.int64)]
 

@@ -16,6 +16,7 @@ from ..config import Config
 from ..demos import run_demo, run_main_demo
 from ..errors import InputError
 from ..geometry import load_shape
+from ..locations import is_url
 from ..log import get_logger
 from ..maps.pairwise import match_shapes
 from ..network.data import load_correspondences
@@ -58,6 +59,20 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _opened(args: argparse.Namespace):
+    """The ``--store`` of a reading command: opened with ``--storage-options`` or a URL,
+    else the path itself (the apps open and check it)."""
+    opts = getattr(args, "storage_options", None)
+    if opts or is_url(args.store):
+        return open_store(args.store, storage_options=opts)
+    return args.store
+
+
+def _reader(args: argparse.Namespace):
+    """The ``--store`` of a reading command, opened (:func:`fmapflow.open_store`)."""
+    return open_store(args.store, storage_options=args.storage_options)
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     if args.oracle:
         summary = run_demo(
@@ -77,6 +92,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         scheduler=args.scheduler, scheduler_file=args.scheduler_file,
         cluster=_cluster_from(args),
         overwrite=args.overwrite, wait=args.wait, progress=args.progress,
+        storage_options=args.storage_options,
     )
     if args.summary:
         Path(args.summary).write_text(json.dumps(summary, indent=2))
@@ -88,7 +104,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
-    st = run_status(args.store, verify=args.verify)
+    st = run_status(args.store, verify=args.verify, storage_options=args.storage_options)
     if args.json:
         print(json.dumps(st, indent=2))
         return 0 if st["finished"] else 3
@@ -125,7 +141,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 
 def _cmd_transfer(args: argparse.Namespace) -> int:
-    out = open_store(args.store).transfer(args.source, args.target, _vertex_ids(args))
+    out = _reader(args).transfer(args.source, args.target, _vertex_ids(args))
     sys.stdout.write("".join(f"{int(v)}\n" for v in out))
     return 0
 
@@ -147,7 +163,7 @@ def _cmd_match(args: argparse.Namespace) -> int:
             raise InputError("--matcher is for two mesh files; a store uses its run's")
         if ids is None:
             raise InputError("give --vertices or --vertices-file (as for transfer)")
-        out = open_store(args.store).match(args.source, args.target, ids)
+        out = _reader(args).match(args.source, args.target, ids)
     sys.stdout.write("".join(f"{int(v)}\n" for v in out))
     return 0
 
@@ -155,12 +171,12 @@ def _cmd_match(args: argparse.Namespace) -> int:
 def _cmd_explore(args: argparse.Namespace) -> int:
     plot = not args.no_plot
     if args.action == "retrieve":
-        res = explore.write_retrieval(args.store, args.query, _region_from(args), top=args.top,
-                                      out=args.out, plot=plot, measure=args.measure)
+        res = explore.write_retrieval(_opened(args), args.query, _region_from(args),
+                                      top=args.top, out=args.out, plot=plot, measure=args.measure)
         for r in res["results"]:
             log.info("%3d. %-24s %.4f", r["rank"], r["id"], r["score"])
     elif args.action == "interpolate":
-        res = explore.write_interpolation(args.store, args.a, args.b, _region_from(args),
+        res = explore.write_interpolation(_opened(args), args.a, args.b, _region_from(args),
                                           t=args.t, top=args.top, out=args.out, plot=plot,
                                           measure=args.measure)
         for r in res["results"]:
@@ -169,7 +185,7 @@ def _cmd_explore(args: argparse.Namespace) -> int:
     else:
         landmarks = args.landmarks
         res = explore.write_classes(
-            args.store, landmarks=int(landmarks) if landmarks.isdigit() else
+            _opened(args), landmarks=int(landmarks) if landmarks.isdigit() else
             [s for s in landmarks.split(",") if s], k=args.k, seed=args.seed, out=args.out,
             plot=plot, measure=args.measure)
         for q, members in enumerate(res["classes"]):
@@ -179,7 +195,7 @@ def _cmd_explore(args: argparse.Namespace) -> int:
 
 
 def _cmd_coseg(args: argparse.Namespace) -> int:
-    res = write_cosegmentation(args.store, out=args.out, threshold=args.threshold,
+    res = write_cosegmentation(_opened(args), out=args.out, threshold=args.threshold,
                                smoothness=args.smoothness, shapes=args.shapes,
                                plot=not args.no_plot, method=args.method,
                                max_parts=args.max_parts, n_parts=args.parts,
@@ -199,7 +215,7 @@ def _cmd_coseg(args: argparse.Namespace) -> int:
 
 def _cmd_export(args: argparse.Namespace) -> int:
     res = export_run(
-        args.store, args.out, pairs=parse_pairs(args.pairs) if args.pairs else None,
+        _opened(args), args.out, pairs=parse_pairs(args.pairs) if args.pairs else None,
         to=args.to, all_pairs=args.all, ply=args.ply, template=args.template,
         shapes=parse_ids(args.shapes) if args.shapes else None, coseg=args.coseg,
         yes=args.yes)
@@ -211,7 +227,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    res = build_view(args.store, args.out, coseg=args.coseg, template=args.template,
+    res = build_view(_opened(args), args.out, coseg=args.coseg, template=args.template,
                      max_shapes=args.max_shapes, pickable=args.pickable,
                      max_faces=args.max_faces)
     print(Path(res["page"]).resolve().as_uri(), flush=True)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
 
 from .. import __version__
 from ..config import INITIAL_MAPS, LATENT_GRAPHS, LATENT_RANKS
@@ -150,8 +152,11 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
     )
     r.add_argument("--input", required=True,
                    help="folder of meshes (OFF/OBJ/PLY/STL/GLB, searched recursively) or a "
-                   "manifest (JSON {id: path} or 'id,path' lines)")
-    r.add_argument("--store", required=True, help="Zarr store to create or resume (a folder)")
+                   "manifest (JSON {id: path} or 'id,path' lines); local, or an fsspec URL "
+                   "(s3://bucket/shapes/)")
+    r.add_argument("--store", required=True,
+                   help="Zarr store to create or resume: a folder, or an fsspec URL "
+                   "(s3://bucket/run.zarr; resume and the lock work there too)")
     r.add_argument("--levels", type=int, default=None,
                    help="hierarchy depth (default: from the collection size; 1 = single-level)")
     r.add_argument("--group-size", type=int, default=_D("group_size"),
@@ -530,7 +535,36 @@ def build_parser() -> argparse.ArgumentParser:
     for add in (_add_generate, _add_solve, _add_demo, _add_run, _add_status, _add_transfer,
                 _add_match, _add_explore, _add_coseg, _add_export, _add_view):
         add(sub)
+    _add_storage_options(sub)
     return p
+
+
+def _json_object(text: str) -> dict:
+    """``--storage-options``: a JSON object, or ``@FILE`` holding one."""
+    try:
+        raw = Path(text[1:]).read_text() if text.startswith("@") else text
+        value = json.loads(raw)
+    except (OSError, ValueError) as exc:
+        raise argparse.ArgumentTypeError(f"not a JSON object or @file: {exc}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError("must be a JSON object ({...})")
+    return value
+
+
+def _add_storage_options(sub) -> None:
+    """``--storage-options`` on every command (and explore action) that takes ``--store``."""
+    for parser in sub.choices.values():
+        nested = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        for action in nested:
+            _add_storage_options(action)
+        if any("--store" in a.option_strings for a in parser._actions):
+            parser.add_argument(
+                "--storage-options", type=_json_object, default=None, metavar="JSON",
+                help="fsspec options for s3:// / gs:// ... URLs given as --store or --input, "
+                "e.g. '{\"endpoint_url\": \"http://minio:9000\"}' or @options.json; they go "
+                "to the workers with the tasks and are never stored. Credentials are better "
+                "left to the environment (AWS_ACCESS_KEY_ID, AWS_ENDPOINT_URL, "
+                "GOOGLE_APPLICATION_CREDENTIALS), which workers inherit")
 
 
 def _log_options() -> argparse.ArgumentParser:

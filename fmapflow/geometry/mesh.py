@@ -16,13 +16,14 @@ triangles), so per-face labels in file order only line up for triangle-only file
 from __future__ import annotations
 
 import csv
+import io
 import json
 import logging
 import os
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 import scipy.sparse as sp
@@ -31,6 +32,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ..conventions import sort_shape_ids
 from ..errors import InputError, ShapeError
+from ..locations import Location, as_location, is_url
 
 __all__ = [
     "SUPPORTED_EXTENSIONS",
@@ -366,18 +368,29 @@ def shape_from_arrays(
 
 
 def shape_id_from_path(path: str | Path) -> str:
-    """Shape id of a file: its stem, or the parent folder's name for ``<id>/mesh.<ext>``."""
-    p = Path(path)
+    """Shape id of a file (or URL): its stem, or the parent folder's name for
+    ``<id>/mesh.<ext>``."""
+    p = PurePosixPath(str(path).split("://", 1)[1]) if is_url(path) else Path(path)
     if p.stem.lower() == "mesh" and p.parent.name:
         return p.parent.name
     return p.stem
 
 
-def read_trimesh(path: Path):
-    """The triangle mesh of a file as trimesh loads it (unprocessed: vertex and face order
-    kept); ShapeError naming the file if it holds none."""
+def read_trimesh(path: Path | str, *, storage_options: Mapping | None = None):
+    """The triangle mesh of a file (or fsspec URL) as trimesh loads it (unprocessed:
+    vertex and face order kept); ShapeError naming the file if it holds none."""
     try:
-        loaded = trimesh.load(str(path), force="mesh", process=False)
+        if is_url(path):
+            loc = as_location(path, storage_options)
+            data = loc.read_bytes()
+            if data is None:
+                raise ShapeError(path, "file not found")
+            loaded = trimesh.load(io.BytesIO(data), file_type=loc.suffix.lstrip(".").lower(),
+                                  force="mesh", process=False)
+        else:
+            loaded = trimesh.load(str(path), force="mesh", process=False)
+    except ShapeError:
+        raise
     except Exception as exc:  # trimesh raises many types for a bad file
         raise ShapeError(path, f"cannot read mesh file ({type(exc).__name__}: {exc})") from exc
     if isinstance(loaded, trimesh.Scene):  # a scene with no geometry
@@ -390,16 +403,20 @@ def read_trimesh(path: Path):
     return loaded
 
 
-def load_shape(path: str | Path, *, shape_id: str | None = None) -> Shape:
+def load_shape(path: str | Path, *, shape_id: str | None = None,
+               storage_options: Mapping | None = None) -> Shape:
     """Load and validate one mesh file.
 
     Parameters
     ----------
     path : str or Path
         OFF (incl. ``NOFF``/``COFF`` headers and nonzero edge counts), OBJ, PLY, STL, GLB/GLTF.
-        Scenes are flattened into one mesh (transforms applied).
+        Scenes are flattened into one mesh (transforms applied).  An fsspec URL
+        (``s3://bucket/shapes/a.off``) is read through fsspec.
     shape_id : str, optional
         Defaults to :func:`shape_id_from_path`.
+    storage_options : mapping, optional
+        fsspec options for a URL (:mod:`fmapflow.locations`).
 
     Returns
     -------
@@ -410,10 +427,14 @@ def load_shape(path: str | Path, *, shape_id: str | None = None) -> Shape:
     ShapeError
         Missing or unreadable file, or any check of :func:`shape_from_arrays`.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise ShapeError(p, "file not found" if not p.exists() else "not a regular file")
-    mesh = read_trimesh(p)
+    if is_url(path):
+        p: Path | str = str(path)
+        mesh = read_trimesh(p, storage_options=storage_options)
+    else:
+        p = Path(path)
+        if not p.is_file():
+            raise ShapeError(p, "file not found" if not p.exists() else "not a regular file")
+        mesh = read_trimesh(p)
     return shape_from_arrays(
         np.asarray(mesh.vertices),
         np.asarray(mesh.faces),
@@ -422,16 +443,29 @@ def load_shape(path: str | Path, *, shape_id: str | None = None) -> Shape:
     )
 
 
-def _add_unique(found: dict[str, Path], sid: str, path: Path) -> None:
+def _add_unique(found: dict[str, Path | str], sid: str, path: Path | str) -> None:
     if sid in found:
         raise InputError(f"duplicate shape id {sid!r}: {found[sid]} and {path}")
     found[sid] = path
 
 
-def _read_manifest(path: Path) -> dict[str, Path]:
-    base = path.parent
-    text = path.read_text(encoding="utf-8-sig")
-    found: dict[str, Path] = {}
+def _read_manifest(path: Path | Location) -> dict[str, Path | str]:
+    remote = isinstance(path, Location) and not path.local
+
+    def base(value: str) -> Path | str:
+        """An entry's file: a URL as it is, else relative to the manifest's folder."""
+        if is_url(value):
+            return value
+        return path.parent.child(value).url if remote else path.parent / value
+
+    if remote:
+        raw = path.read_bytes()
+        if raw is None:
+            raise InputError(f"{path}: collection source not found")
+        text = raw.decode("utf-8-sig")
+    else:
+        text = path.read_text(encoding="utf-8-sig")
+    found: dict[str, Path | str] = {}
     if path.suffix.lower() == ".json" or text.lstrip().startswith("{"):
 
         def no_duplicates(pairs):
@@ -457,7 +491,7 @@ def _read_manifest(path: Path) -> dict[str, Path]:
                 value = value.get("shape", value.get("path"))
             if not isinstance(value, str):
                 raise InputError(f"{path}: manifest entry {sid!r} has no path string")
-            found[str(sid)] = base / value
+            found[str(sid)] = base(value)
         return found
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     delimiter = "," if any("," in ln for ln in lines) else ("\t" if "\t" in text else None)
@@ -470,7 +504,7 @@ def _read_manifest(path: Path) -> dict[str, Path]:
             raise InputError(f"{path}: line {lineno}: expected 'id,path', got {row!r}")
         if lineno == 1 and [c.lower() for c in row] == ["id", "path"]:
             continue
-        _add_unique(found, row[0], base / row[1])
+        _add_unique(found, row[0], base(row[1]))
     return found
 
 
@@ -507,8 +541,9 @@ def _walk_shape_files(root: Path) -> tuple[list[Path], int, int]:
 
 
 def find_shape_files(
-    source: str | Path | Mapping[str, str | Path] | Sequence[str | Path],
-) -> dict[str, Path]:
+    source: str | Path | Mapping[str, str | Path] | Sequence[str | Path], *,
+    storage_options: Mapping | None = None,
+) -> dict[str, Path | str]:
     """Find the shape files of a collection, without loading them.
 
     Parameters
@@ -521,25 +556,34 @@ def find_shape_files(
         two-column
         ``id,path`` CSV / tab / whitespace text file, optional ``id,path`` header, ``#``
         comments; relative paths are relative to the manifest's folder), a mapping
-        ``{id: path}`` or a sequence of paths.
+        ``{id: path}`` or a sequence of paths.  The folder or manifest may be an fsspec
+        URL (``s3://bucket/shapes/``), and entries may be URLs.
+    storage_options : mapping, optional
+        fsspec options for a URL source (:mod:`fmapflow.locations`).
 
     Returns
     -------
     dict
-        ``{id: path}`` in :func:`sort_shape_ids` order.
+        ``{id: path}`` in :func:`sort_shape_ids` order (URLs stay strings).
 
     Raises
     ------
     InputError
         Missing source, bad manifest, or two files with the same id (both are named).
     """
-    found: dict[str, Path] = {}
+    found: dict[str, Path | str] = {}
+
+    def file_of(p):
+        return str(p) if is_url(p) else Path(p)
+
     if isinstance(source, Mapping):
         for sid, p in source.items():
-            _add_unique(found, str(sid), Path(p))
+            _add_unique(found, str(sid), file_of(p))
     elif isinstance(source, (list, tuple)):
         for p in source:
-            _add_unique(found, shape_id_from_path(p), Path(p))
+            _add_unique(found, shape_id_from_path(p), file_of(p))
+    elif is_url(source):
+        found = _find_remote(as_location(source, storage_options))
     else:
         src = Path(source)
         if src.is_dir():
@@ -558,6 +602,28 @@ def find_shape_files(
         else:
             raise InputError(f"{src}: collection source not found")
     return {sid: found[sid] for sid in sort_shape_ids(found)}
+
+
+def _find_remote(src: Location) -> dict[str, Path | str]:
+    """The shape files under a folder URL, or those of a manifest URL."""
+    found: dict[str, Path | str] = {}
+    try:
+        if src.is_dir():
+            files = src.find(tuple(SUPPORTED_EXTENSIONS))
+            for loc in files:
+                _add_unique(found, shape_id_from_path(loc.url), loc.url)
+            logger.info("found %d shape files in %s", len(files), src)
+        elif src.is_file():
+            if src.suffix.lower() in SUPPORTED_EXTENSIONS:
+                _add_unique(found, shape_id_from_path(src.url), src.url)
+            else:
+                found = _read_manifest(src)
+        else:
+            raise InputError(f"{src}: collection source not found")
+    except (OSError, PermissionError) as exc:  # no bucket, no credentials, no network
+        raise InputError(f"{src}: cannot list the collection ({type(exc).__name__}: {exc})"
+                         ) from None
+    return found
 
 
 @dataclass

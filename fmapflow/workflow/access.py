@@ -59,16 +59,20 @@ def task_nodes(st: RunStore) -> dict[str, list[str]]:
     return out
 
 
-def run_status(store: str | Path, *, verify: bool = False) -> dict[str, Any]:
+def run_status(store: str | Path, *, verify: bool = False,
+               storage_options: dict | None = None) -> dict[str, Any]:
     """What a run has done, what is left, what failed and why.
 
     Parameters
     ----------
     store : path
+        A local path or an fsspec URL.
     verify : bool
         Also check every finished node's digests and that the driver's ``shapes`` arrays
         decode (reads the whole store).  Without it, the cheap check of
         :meth:`~fmapflow.workflow.store.RunStore.check` (file sizes, no array data).
+    storage_options : dict, optional
+        fsspec options for a URL (:mod:`fmapflow.locations`).
 
     Returns
     -------
@@ -79,7 +83,7 @@ def run_status(store: str | Path, *, verify: bool = False) -> dict[str, Any]:
         "digests"), ``running`` (the lock file of a run writing the store, or None),
         ``finished``.
     """
-    st = RunStore(store)
+    st = RunStore(store, storage_options=storage_options)
     meta = st.meta
     out: dict[str, Any] = {
         "store": str(st.path),
@@ -88,7 +92,7 @@ def run_status(store: str | Path, *, verify: bool = False) -> dict[str, Any]:
         "versions": meta.get("versions"),
         "matcher_probe": meta.get("matcher_probe"),
         "inputs": len(meta.get("inputs", {}).get("ids", [])),
-        "running": lock_holder(st.path),
+        "running": lock_holder(st.location),
         "checked": "digests" if verify else "files",
         "damaged": [],
     }

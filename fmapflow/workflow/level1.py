@@ -57,14 +57,18 @@ def worker_name() -> str:
 
 # -- stage 0: scan ------------------------------------------------------------------------
 @worker_task
-def scan_batch(items: list[tuple[str, str]], config: dict) -> list[dict[str, Any]]:
+def scan_batch(items: list[tuple[str, str]], config: dict,
+               storage_options: dict | None = None) -> list[dict[str, Any]]:
     """Load and validate shapes, compute their D2 descriptors (paper 3.2).
 
     Parameters
     ----------
     items : list of (id, path)
+        Paths or fsspec URLs.
     config : dict
         :class:`~fmapflow.config.Config` as a dict.
+    storage_options : dict, optional
+        fsspec options for URLs (:mod:`fmapflow.locations`).
 
     Returns
     -------
@@ -76,7 +80,7 @@ def scan_batch(items: list[tuple[str, str]], config: dict) -> list[dict[str, Any
     out = []
     for sid, path in items:
         try:
-            s = load_shape(path, shape_id=sid)
+            s = load_shape(path, shape_id=sid, storage_options=storage_options)
             d2 = d2_descriptor(s, n_pairs=cfg.d2_pairs, seed=cfg.seed)
             out.append({
                 "id": sid, "ok": True, "d2": d2.tolist(), "n_vertices": s.n_vertices,
@@ -91,7 +95,8 @@ def scan_batch(items: list[tuple[str, str]], config: dict) -> list[dict[str, Any
 
 # -- the matcher probe (matcher="auto") --------------------------------------------------
 @worker_task
-def probe_task(items: list[tuple[str, str]], manifold: list[bool], config: dict) -> dict:
+def probe_task(items: list[tuple[str, str]], manifold: list[bool], config: dict,
+               storage_options: dict | None = None) -> dict:
     """Choose the run's matcher by the ``auto`` policy (:data:`fmapflow.maps.probe.AUTO`).
 
     Parameters
@@ -101,6 +106,8 @@ def probe_task(items: list[tuple[str, str]], manifold: list[bool], config: dict)
     manifold : list of bool
         For every shape of the collection: single-component manifold mesh (the scan's).
     config : dict
+    storage_options : dict, optional
+        fsspec options for URLs.
 
     Returns
     -------
@@ -111,7 +118,7 @@ def probe_task(items: list[tuple[str, str]], manifold: list[bool], config: dict)
     shapes = []
     for sid, path in items:
         try:
-            shapes.append(load_shape(path, shape_id=sid))
+            shapes.append(load_shape(path, shape_id=sid, storage_options=storage_options))
         except (ShapeError, FmapflowError) as exc:  # the scan kept it; a probe can skip it
             log.warning("matcher probe: skipping %s (%s)", sid, exc)
     facts = [ShapeFacts(id=str(k), manifold=bool(m)) for k, m in enumerate(manifold)]
@@ -167,7 +174,8 @@ def _load_members(store: RunStore, members: list[int], cfg: Config,
     out = _Members()
     for idx in members:
         try:
-            s = load_shape(paths[idx], shape_id=ids[idx])
+            s = load_shape(paths[idx], shape_id=ids[idx],
+                           storage_options=store.location.storage_options)
             b, big, net = group_bases(s, cfg, matcher)
             smp = sample_vertices(s, cfg.samples, seed=cfg.seed)
         except (ShapeError, FmapflowError, np.linalg.LinAlgError, ValueError) as exc:

@@ -35,6 +35,7 @@ from tqdm.contrib.logging import logging_redirect_tqdm
 from ..config import Config, refinement_defaults
 from ..errors import FmapflowError, InputError
 from ..geometry.mesh import find_shape_files
+from ..locations import as_location, is_url
 from ..log import get_logger, quiet_dask
 from ..maps.correspondence import read_point_correspondences
 from ..maps.probe import AUTO, resolve_matcher, spread_indices
@@ -279,7 +280,8 @@ def _resolve(client, store: RunStore, cfg: Config, d2: np.ndarray,
     paths = store.meta["shapes"]["paths"]
     pick = spread_indices(d2, AUTO.n_shapes, seed=cfg.seed)
     fut = client.submit(tasks.probe_task, [(ids[k], paths[k]) for k in pick], manifold,
-                        asdict(cfg), pure=False, key=f"probe-{uuid.uuid4().hex[:8]}")
+                        asdict(cfg), dict(store.location.storage_options), pure=False,
+                        key=f"probe-{uuid.uuid4().hex[:8]}")
     res = fut.result()
     store.set_meta(matcher_probe={"matcher": res["matcher"], "seconds": res["seconds"],
                                   **(res["probe"] or {})})
@@ -304,7 +306,8 @@ def _scan(client, store: RunStore, ids: list[str], paths: list[str], cfg: Config
     items = list(zip(ids, paths, strict=True))
     batches = [items[k: k + SCAN_BATCH] for k in range(0, len(items), SCAN_BATCH)]
     cfgd = asdict(cfg)
-    futs = [client.submit(tasks.scan_batch, b, cfgd, retries=RETRIES, pure=False,
+    opts = dict(store.location.storage_options)
+    futs = [client.submit(tasks.scan_batch, b, cfgd, opts, retries=RETRIES, pure=False,
                           key=f"scan-{k}-{uuid.uuid4().hex[:8]}") for k, b in enumerate(batches)]
     prog = _Progress({"scan": len(futs)}, bars=bars)
     results: dict[str, dict] = {}
@@ -370,16 +373,19 @@ def run_collection(
     overwrite: bool = False,
     wait: bool = False,
     progress: bool | None = None,
+    storage_options: dict | None = None,
 ) -> dict[str, Any]:
     """Compute the consistent map network of a collection into a store (resumable).
 
     Parameters
     ----------
     input : str or Path
-        Folder of meshes, or a manifest (see :func:`fmapflow.geometry.find_shape_files`).
+        Folder of meshes, or a manifest (see :func:`fmapflow.geometry.find_shape_files`);
+        a local path or an fsspec URL (``s3://bucket/shapes/``).
     store : str or Path
         The run's Zarr store (created, or resumed when it exists with the same
-        configuration and inputs).
+        configuration and inputs): a local path or an fsspec URL
+        (``s3://bucket/runs/run.zarr``); its lock and resume work there too.
     config : Config, optional
         Paper defaults if omitted; ``levels=None`` chooses the depth from the size.
     client : distributed.Client, optional
@@ -394,6 +400,10 @@ def run_collection(
         Live progress bars per stage on stderr (True) or throttled progress lines in the
         log (False); default (None): ``$FMAPFLOW_PROGRESS`` (0 / 1) if set, else bars when
         stderr is a terminal and INFO records of ``fmapflow`` are logged.
+    storage_options : dict, optional
+        fsspec options for the URLs of ``input`` and ``store`` (``{"endpoint_url": ...}``);
+        they go to the workers with the tasks but are never written into the store.
+        Credentials are better left to the environment (:mod:`fmapflow.locations`).
 
     Returns
     -------
@@ -439,12 +449,14 @@ def run_collection(
         path = Path(cfg.correspondences).resolve()
         read_point_correspondences(path)  # a bad file fails here, before any work
         cfg = replace(cfg, correspondences=str(path))
-    found = find_shape_files(input)
+    found = find_shape_files(input, storage_options=storage_options)
     if not found:
         raise InputError(f"{input}: no shape files found")
-    ids, paths = list(found), [str(Path(p).resolve()) for p in found.values()]
-    with store_lock(store, wait=wait):  # released on return, error and Ctrl-C
-        st = RunStore.create(store, config=cfg, inputs={"ids": ids, "paths": paths},
+    ids = list(found)
+    paths = [p if is_url(p) else str(Path(p).resolve()) for p in found.values()]
+    where = as_location(store, storage_options)
+    with store_lock(where, wait=wait):  # released on return, error and Ctrl-C
+        st = RunStore.create(where, config=cfg, inputs={"ids": ids, "paths": paths},
                              overwrite=overwrite)
         bars = _show_bars(progress)
         if client is None:
@@ -457,7 +469,7 @@ def run_collection(
 def _run(client, st: RunStore, ids, paths, cfg: Config, *,
          bars: bool = False) -> dict[str, Any]:
     t0 = time.perf_counter()
-    store_path = str(st.path)
+    store_path = st.location  # with its storage options: the tasks reopen it
     _scan(client, st, ids, paths, cfg, bars=bars)
     rcfg, h = _plan(client, st, cfg)
     # nodes with a marker that fail the cheap check (file sizes) are said up front; the

@@ -26,6 +26,11 @@ While a run writes the store its driver holds ``STORE/.fmapflow.lock``
 (:mod:`fmapflow.workflow.lock`); it is no Zarr node (Zarr skips it when it lists the root's
 members, with a warning) and creating or overwriting a store keeps it.
 
+A store is a local folder or an object-storage URL (``s3://bucket/run.zarr``, any fsspec
+protocol; :class:`fmapflow.locations.Location`).  The rules above hold there too: an object
+appears whole or not at all, the marker is written last, and its file sizes come from one
+listing of the node.
+
 Only numeric dtypes are stored; strings live in JSON attributes.  No pickles, no object
 codecs.
 """
@@ -34,8 +39,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import platform
-import shutil
 import time
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -47,6 +52,7 @@ from zarr.codecs import Crc32cCodec, ZstdCodec
 
 from ..config import Config
 from ..errors import InputError
+from ..locations import Location, as_location
 from ..log import get_logger
 from .schema import FORMAT, FORMAT_VERSION, READABLE_VERSIONS, NodeSpec
 
@@ -71,18 +77,20 @@ def digest(a: np.ndarray) -> str:
     return h.hexdigest()
 
 
-def check_store_path(path: Path) -> None:
+def check_store_path(path: str | os.PathLike | Location) -> None:
     """Refuse a store path that is a file or lies under one (an InputError naming it)."""
-    if path.is_file():
-        raise InputError(f"{path}: is a file, not a store folder")
-    for parent in path.parents:
-        if parent.is_file():
-            raise InputError(f"{path}: {parent} is a file, not a folder")
+    loc = as_location(path)
+    if loc.is_file():
+        raise InputError(f"{loc}: is a file, not a store folder")
+    if loc.local:  # object stores have no parent folders that could be files
+        for parent in loc.path.parents:
+            if parent.is_file():
+                raise InputError(f"{loc}: {parent} is a file, not a folder")
 
 
-def _entries(path: Path) -> list[Path]:
-    """What a store folder holds besides the driver's lock file."""
-    return [p for p in path.iterdir() if p.name != LOCK]
+def _entries(loc: Location) -> list[str]:
+    """What a store folder holds besides the driver's lock file (names)."""
+    return [n for n in loc.names() if n != LOCK]
 
 
 def versions() -> dict[str, str]:
@@ -106,19 +114,33 @@ class RunStore:
 
     Parameters
     ----------
-    path : str or Path
-        Directory of the store (a local or shared file system path).
+    path : str, Path or Location
+        Directory of the store: a local or shared file system path, or an fsspec URL
+        (``s3://bucket/run.zarr``).
     mode : {"r", "r+"}
         Read-only (``status``, ``transfer``) or read-write (workers, the driver).
+    storage_options : dict, optional
+        fsspec options for a URL (see :mod:`fmapflow.locations`).
+
+    Attributes
+    ----------
+    location : Location
+        Where the store is.
+    path : Path or str
+        Its local path, or its URL.
     """
 
-    def __init__(self, path: str | Path, mode: str = "r"):
-        self.path = Path(path)
-        check_store_path(self.path)
-        if not (self.path / "zarr.json").is_file():
+    def __init__(self, path: str | Path | Location, mode: str = "r", *,
+                 storage_options: dict | None = None):
+        self.location = as_location(path, storage_options)
+        self.path: Path | str = (self.location.path if self.location.local
+                                 else self.location.url)
+        check_store_path(self.location)
+        if not self.location.child("zarr.json").is_file():
             raise InputError(f"{self.path}: not a fmapflow store (no zarr.json)")
         try:
-            self.root = zarr.open_group(str(self.path), mode=mode)
+            self.root = zarr.open_group(self.location.zarr_store(read_only=mode == "r"),
+                                        mode=mode)
             meta = dict(self.root.attrs.get("fmapflow", {}))
         except Exception as exc:  # zarr raises several types for damaged metadata
             raise InputError(f"{self.path}: cannot open the store: {exc}") from exc
@@ -137,43 +159,46 @@ class RunStore:
     # -- creation (driver) ---------------------------------------------------------------
     @classmethod
     def create(
-        cls, path: str | Path, *, config: Config, inputs: dict[str, Any], overwrite: bool = False
+        cls, path: str | Path | Location, *, config: Config, inputs: dict[str, Any],
+        overwrite: bool = False, storage_options: dict | None = None,
     ) -> RunStore:
         """Create a new store, or open an existing one after checking it matches.
 
         Parameters
         ----------
-        path : str or Path
+        path : str, Path or Location
+            A folder or an fsspec URL.
         config : Config
         inputs : dict
             ``{"ids": [...], "paths": [...]}`` of every discovered input shape.
         overwrite : bool
             Delete an existing store first.
+        storage_options : dict, optional
+            fsspec options for a URL.
 
         Raises
         ------
         InputError
             The existing store was made with another configuration or other inputs.
         """
-        path = Path(path)
+        path = as_location(path, storage_options)
         check_store_path(path)
-        if path.exists() and overwrite:
-            if (path / "zarr.json").is_file() or not _entries(path):
-                for p in _entries(path):  # everything but the lock of the run doing this
-                    if p.is_dir() and not p.is_symlink():
-                        shutil.rmtree(p)
-                    else:
-                        p.unlink()
+        is_store = path.child("zarr.json").is_file()
+        if overwrite and path.exists():
+            if is_store or not _entries(path):
+                for name in _entries(path):  # everything but the lock of the run doing this
+                    path.child(name).remove_tree()
+                is_store = False
             else:
                 raise InputError(f"{path}: exists and is not a fmapflow store; not deleting it")
-        if (path / "zarr.json").is_file():
+        if is_store:
             st = cls(path, mode="r+")
             st.check_matches(config, inputs)
             return st
         if path.exists() and _entries(path):
             raise InputError(f"{path}: exists, is not empty and is not a fmapflow store")
         # "a", not "w": "w" would also delete the lock file (the folder holds nothing else)
-        root = zarr.open_group(str(path), mode="a")
+        root = zarr.open_group(path.zarr_store(read_only=False), mode="a")
         root.attrs["fmapflow"] = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
@@ -255,9 +280,7 @@ class RunStore:
 
     def _array_files(self, path: str, name: str) -> dict[str, int]:
         """Byte size of every file of an array (``zarr.json``, ``c/0/0``, ...)."""
-        folder = self.path / path / name
-        return {f.relative_to(folder).as_posix(): f.stat().st_size
-                for f in sorted(folder.rglob("*")) if f.is_file()}
+        return self.location.child(*path.split("/"), name).file_sizes()
 
     def marker(self, path: str) -> dict[str, Any] | None:
         """The attributes of a node's completion marker, or None (not verified)."""
@@ -301,11 +324,12 @@ class RunStore:
     def _files_problem(self, path: str, m: dict[str, Any]) -> str | None:
         files = m.get("files")
         if isinstance(files, dict):
+            # one listing of the node (one request on an object store, not one per file)
+            present = self.location.child(*path.split("/")).file_sizes()
             for name, sizes in files.items():
                 for rel, size in sizes.items():
-                    try:
-                        got = (self.path / path / name / rel).stat().st_size
-                    except OSError:
+                    got = present.get(f"{name}/{rel}")
+                    if got is None:
                         return f"{name}: file {rel} is missing"
                     if got < size:
                         return f"{name}: file {rel} truncated ({got} of {size} bytes)"
@@ -359,7 +383,7 @@ class RunStore:
         return path in self.root
 
 
-def open_task(store_path: str, node: str) -> tuple[RunStore, dict[str, Any] | None]:
+def open_task(store_path: str | Location, node: str) -> tuple[RunStore, dict[str, Any] | None]:
     """A task's start: the store opened for writing, and the result the task returns at
     once (``status="skipped"``) when its node is already finished and verified."""
     store = RunStore(store_path, mode="r+")

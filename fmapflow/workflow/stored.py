@@ -29,6 +29,7 @@ from ..config import stored_network_size, stored_refined
 from ..errors import FmapflowError, InputError
 from ..geometry import Shape, load_shape
 from ..geometry.mesh import read_trimesh
+from ..locations import is_url
 from ..maps.pairwise import match_shapes
 from ..maps.pointmap import fmap_to_pointmap
 from ..network.mapnet import MapNetwork
@@ -140,6 +141,11 @@ def read_network(st: RunStore, *, verify: bool = True) -> MapNetwork:
 #: spectral matcher's 100-eigenpair bases on large meshes).
 MATCH_CACHE_SHAPES = 8
 
+#: Shapes whose stored basis and vertex ids :meth:`StoredNetwork.basis` keeps (read-only
+#: arrays): the view and the export read each shape's many times (one per pair), and on an
+#: object store every read is a round of HTTP requests.
+BASIS_CACHE_SHAPES = 32
+
 
 class StoredNetwork:
     """A run store opened for reading (use :func:`open_store`).
@@ -147,25 +153,38 @@ class StoredNetwork:
     Parameters
     ----------
     store : str, Path or RunStore
+        A local path or an fsspec URL (``s3://bucket/run.zarr``).
     verify : bool
         Check the digest of every network block when the network is first read.
+    storage_options : dict, optional
+        fsspec options for a URL (:mod:`fmapflow.locations`); also used to read the input
+        meshes when they are URLs.
     """
 
-    def __init__(self, store: str | Path | RunStore, *, verify: bool = False):
-        self.store = store if isinstance(store, RunStore) else RunStore(store)
+    def __init__(self, store: str | Path | RunStore, *, verify: bool = False,
+                 storage_options: dict | None = None):
+        self.store = (store if isinstance(store, RunStore)
+                      else RunStore(store, storage_options=storage_options))
         self._verify = verify
         self._located: dict[str, tuple[int, int, int]] = {}
         self._file_vertices: dict[str, int] = {}
         # the matcher's per-shape data of the last shapes matched (see match)
         self._match_cache: OrderedDict = OrderedDict()
+        self._basis_cache: OrderedDict = OrderedDict()  # shape id -> (basis, vertex ids)
 
     def __repr__(self) -> str:
         return f"<StoredNetwork {self.path} ({len(self.ids)} shapes)>"
 
     # -- what the run holds ---------------------------------------------------------------
     @property
-    def path(self) -> Path:
+    def path(self) -> Path | str:
+        """The store's local path, or its URL."""
         return self.store.path
+
+    @property
+    def storage_options(self) -> dict[str, Any]:
+        """The fsspec options the store was opened with (also used for URL inputs)."""
+        return dict(self.store.location.storage_options)
 
     @property
     def meta(self) -> dict[str, Any]:
@@ -216,10 +235,15 @@ class StoredNetwork:
         """The level-1 group of a shape."""
         return self.locate(shape_id)[1]
 
-    def shape_path(self, shape_id: str) -> Path:
-        """The input file of a shape."""
+    def shape_path(self, shape_id: str) -> Path | str:
+        """The input file of a shape (a URL stays a string)."""
         s, _, _ = self.locate(shape_id)
-        return Path(self.meta["shapes"]["paths"][s])
+        p = self.meta["shapes"]["paths"][s]
+        return p if is_url(p) else Path(p)
+
+    def mesh_file(self, shape_id: str):
+        """The shape's input file as trimesh reads it (uncleaned; ShapeError if unreadable)."""
+        return read_trimesh(self.shape_path(shape_id), storage_options=self.storage_options)
 
     def mesh(self, shape_id: str, *, check: bool = False) -> Shape:
         """The shape's mesh, loaded and cleaned from its input file as the run did.
@@ -228,10 +252,11 @@ class StoredNetwork:
         from the stored basis (the file changed since the run) is an InputError naming it.
         """
         path = self.shape_path(shape_id)
+        opts = self.storage_options
         if not check:
-            return load_shape(path, shape_id=str(shape_id))
+            return load_shape(path, shape_id=str(shape_id), storage_options=opts)
         try:
-            shape = load_shape(path, shape_id=str(shape_id))
+            shape = load_shape(path, shape_id=str(shape_id), storage_options=opts)
         except FmapflowError as exc:
             raise InputError(f"shape {shape_id!r}: cannot reload its mesh: {exc}") from None
         n = self.basis(shape_id).n_vertices
@@ -260,17 +285,31 @@ class StoredNetwork:
     # -- per shape ------------------------------------------------------------------------
     def basis(self, shape_id: str) -> StoredBasis:
         """The shape's reduced functional space (evecs at the cleaned vertices, evals,
-        mass)."""
-        _, g, p = self.locate(shape_id)
-        return stored_basis(self.store, g, p)
+        mass); read-only arrays, kept for the last :data:`BASIS_CACHE_SHAPES` shapes."""
+        return self._stored(shape_id)[0]
 
     def vertex_ids(self, shape_id: str) -> np.ndarray:
         """File vertex id of every row of :meth:`basis` ``.evecs`` (cleaning may drop
-        vertices)."""
-        _, g, p = self.locate(shape_id)
+        vertices); read-only."""
+        return self._stored(shape_id)[1]
+
+    def _stored(self, shape_id: str) -> tuple[StoredBasis, np.ndarray]:
+        sid = str(shape_id)
+        if sid in self._basis_cache:
+            self._basis_cache.move_to_end(sid)
+            return self._basis_cache[sid]
+        _, g, p = self.locate(sid)
         node = level_path(1, g)
         off = self.store.read(node, "offsets")["offsets"]
-        return self.store.root[f"{node}/vertex_ids"][int(off[p]): int(off[p + 1])]
+        ids = np.asarray(self.store.root[f"{node}/vertex_ids"][int(off[p]): int(off[p + 1])])
+        basis = stored_basis(self.store, g, p)
+        for a in (basis.evecs, basis.evals, basis.mass, ids):
+            if a is not None:
+                a.flags.writeable = False  # shared by every caller: nobody may change it
+        self._basis_cache[sid] = (basis, ids)
+        while len(self._basis_cache) > BASIS_CACHE_SHAPES:
+            self._basis_cache.popitem(last=False)
+        return basis, ids
 
     def samples(self, shape_id: str) -> np.ndarray:
         """The shape's farthest-point samples (cleaned-mesh vertex indices)."""
@@ -302,7 +341,7 @@ class StoredNetwork:
         by cleaning (the reason read from the file, when it can still be read)."""
         top = int(src_ids.max())
         try:
-            mesh = read_trimesh(self.shape_path(shape_id))
+            mesh = self.mesh_file(shape_id)
         except FmapflowError:  # the file moved since the run: the store alone tells less
             mesh = None
         n_file = referenced = None
@@ -418,7 +457,7 @@ class StoredNetwork:
         if sid not in self._file_vertices:
             top = int(self.vertex_ids(sid).max()) + 1
             try:
-                n = len(read_trimesh(self.shape_path(sid)).vertices)
+                n = len(self.mesh_file(sid).vertices)
             except FmapflowError:  # the file moved since the run: the store tells its ids
                 n = top
             self._file_vertices[sid] = max(n, top)
@@ -475,7 +514,7 @@ class StoredNetwork:
     def colour_field(self, template: str) -> np.ndarray:
         """A smooth colour per file vertex of ``template``: its position normalized to the
         bounding box of the kept vertices, xyz -> RGB in [0, 1] (n file vertices, 3)."""
-        V = np.asarray(read_trimesh(self.shape_path(template)).vertices, dtype=np.float64)
+        V = np.asarray(self.mesh_file(template).vertices, dtype=np.float64)
         kept = V[self.vertex_ids(template)]
         lo, hi = kept.min(axis=0), kept.max(axis=0)
         rgb = (V - lo) / np.maximum(hi - lo, 1e-12)
@@ -517,22 +556,25 @@ class StoredNetwork:
             "file_vertices": np.int64(self.file_vertex_count(sid))})
 
 
-def open_store(path: str | Path, *, verify: bool = False) -> StoredNetwork:
+def open_store(path: str | Path, *, verify: bool = False,
+               storage_options: dict | None = None) -> StoredNetwork:
     """Open a run store for reading (:class:`StoredNetwork`).
 
     Parameters
     ----------
     path : str or Path
-        The run's Zarr store (``fmapflow run --store``).
+        The run's Zarr store (``fmapflow run --store``): a local path or an fsspec URL.
     verify : bool
         Verify the digests of the network blocks when they are first read.
+    storage_options : dict, optional
+        fsspec options for URLs (:mod:`fmapflow.locations`).
 
     Raises
     ------
     InputError
         Not a fmapflow store, or an unsupported format version.
     """
-    return StoredNetwork(path, verify=verify)
+    return StoredNetwork(path, verify=verify, storage_options=storage_options)
 
 
 def _locate(st: RunStore, shape_id: str) -> tuple[int, int, int]:
