@@ -180,6 +180,37 @@ def test_joint_diagonalize_recovers_common_rotation():
         assert sweeps >= 1
 
 
+def test_joint_diagonalize_stops_on_a_plateau_not_before_convergence():
+    """Noisy, not exactly jointly diagonalizable input plateaus: the objective rule (rtol,
+    on by default above DENSE_MAX_L) stops it early at nearly the objective of all the
+    sweeps; on exactly diagonalizable input it does not cut the convergence short."""
+    rng = np.random.default_rng(3)
+    N, L = 12, 70
+    Q = np.linalg.qr(rng.standard_normal((L, L)))[0]
+    A = np.stack([Q @ np.diag(rng.random(L)) @ Q.T for _ in range(N)])
+    R = 0.05 * rng.standard_normal((N, L, L))
+    A = A + R + np.swapaxes(R, 1, 2)
+
+    def off(O):
+        B = O.T[None] @ A @ O[None]
+        return float(np.sum(B**2) - np.sum(np.einsum("nii->ni", B) ** 2))
+
+    O_full, s_full = joint_diagonalize(A, rtol=0.0, max_sweeps=80)
+    O_fast, s_fast = joint_diagonalize(A, max_sweeps=80)
+    assert s_fast < 0.75 * s_full
+    assert off(O_full) <= off(O_fast) <= 1.01 * off(O_full)
+    # below DENSE_MAX_L the default is the tol rule alone (level-1 outputs unchanged)
+    small = A[:, :24, :24]
+    a, b = joint_diagonalize(small, max_sweeps=40), joint_diagonalize(small, rtol=0.0,
+                                                                      max_sweeps=40)
+    assert a[1] == b[1] and np.array_equal(a[0], b[0])
+    # exactly diagonalizable: the tol rule ends it, at the same rotation as without rtol
+    D = np.stack([Q @ np.diag(rng.random(L)) @ Q.T for _ in range(N)])
+    O1, s1 = joint_diagonalize(D, warm_start=False)
+    O2, s2 = joint_diagonalize(D, warm_start=False, rtol=0.0)
+    assert s1 == s2 and np.allclose(O1, O2, atol=1e-12)
+
+
 def test_latent_maps_threshold():
     rng = np.random.default_rng(1)
     U, S, V = _rank_deficient(rng, 5, 4, 4)

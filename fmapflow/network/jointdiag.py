@@ -17,10 +17,14 @@ __all__ = ["joint_diagonalize"]
 # benchmarks/bench_jointdiag.py measures both.
 DENSE_MAX_L = 64
 
+# Above DENSE_MAX_L a sweep that lowers the objective by less than this fraction ends the
+# iteration (joint_diagonalize's rtol).
+PLATEAU_RTOL = 1e-4
+
 
 def joint_diagonalize(
-    A: np.ndarray, *, tol: float = 1e-6, max_sweeps: int = 100, warm_start: bool = True,
-    update: str = "auto",
+    A: np.ndarray, *, tol: float = 1e-6, rtol: float | None = None, max_sweeps: int = 100,
+    warm_start: bool = True, update: str = "auto",
 ) -> tuple[np.ndarray, int]:
     """Orthogonal joint approximate diagonalization of symmetric matrices (Jacobi rotations).
 
@@ -39,6 +43,16 @@ def joint_diagonalize(
         30-chair group's X* (L = 34) the off-diagonal objective at 1e-6 (30 sweeps) equals
         that at 1e-12 (62 sweeps) to 1e-14 relative: the Gauss-Newton steps that follow
         need no tighter start.
+    rtol : float, optional
+        A sweep that lowers the off-diagonal objective by less than this fraction also
+        ends it.  Default: :data:`PLATEAU_RTOL` above ``L =`` :data:`DENSE_MAX_L`, where a
+        sweep costs seconds, and 0 below (the ``tol`` rule alone, as before: a sweep
+        costs milliseconds there and level-1 outputs stay as they were).  Matrices far
+        from jointly diagonalizable (an upper level's padded latent spaces, L ~ 200)
+        reach a plateau where every sweep still rotates by more than ``tol`` but gains
+        almost nothing.  On such a level-2 input (N = 30, L = 184, 1.5-3
+        s a sweep) 1e-4 stops after 39 sweeps, the objective within 0.1 % of its value
+        after 60; the ``tol`` rule alone ran the 100 sweeps of ``max_sweeps``.
     max_sweeps : int
     warm_start : bool
         Start from the eigenvectors of a fixed random combination ``sum_i w_i A_i``, which
@@ -61,6 +75,8 @@ def joint_diagonalize(
     if update not in ("auto", "dense", "pairs"):
         raise ValueError(f"update must be 'auto', 'dense' or 'pairs', got {update!r}")
     dense = update == "dense" or (update == "auto" and L <= DENSE_MAX_L)
+    if rtol is None:
+        rtol = PLATEAU_RTOL if L > DENSE_MAX_L else 0.0
     O = np.eye(L)
     if warm_start and L > 1:
         w = np.random.default_rng(12345).standard_normal(N)
@@ -68,6 +84,7 @@ def joint_diagonalize(
         A = np.swapaxes(O, 0, 1)[None] @ A @ O[None]
     rounds = _round_robin(L)
     sweeps = 0
+    before = _off(A) if rtol > 0 else 0.0
     for sweeps in range(1, max_sweeps + 1):  # noqa: B007 - returned
         biggest = 0.0
         for p, q in rounds:
@@ -105,7 +122,18 @@ def joint_diagonalize(
             O[:, q] = c[None, :] * Oq - s[None, :] * Op
         if biggest < tol:
             break
+        if rtol > 0:
+            after = _off(A)
+            if before - after < rtol * before:
+                break
+            before = after
     return O, sweeps
+
+
+def _off(A: np.ndarray) -> float:
+    """The objective: squared Frobenius norm of the off-diagonal parts."""
+    d = np.einsum("nii->ni", A)
+    return float(np.sum(A * A) - np.sum(d * d))
 
 
 def _round_robin(L: int) -> list[tuple[np.ndarray, np.ndarray]]:
