@@ -17,7 +17,6 @@ and are never written into a store.
 from __future__ import annotations
 
 import contextlib
-import io
 import os
 import re
 import shutil
@@ -31,7 +30,7 @@ from zarr.storage import FsspecStore
 
 from .errors import InputError
 
-__all__ = ["Location", "as_location", "is_url", "read_bytes_at"]
+__all__ = ["Location", "as_location", "is_url"]
 
 _SCHEME = re.compile(r"^([A-Za-z][A-Za-z0-9+.\-]*)://")
 
@@ -95,11 +94,14 @@ class Location:
         try:
             return fsspec.core.url_to_fs(self.url, **dict(self.storage_options))
         except ImportError as exc:  # s3fs / gcsfs missing
-            raise InputError(
-                f"{self.url}: reading {self.protocol}:// URLs needs an fsspec back-end that is "
-                f"not installed ({exc}); e.g. `pip install fmapflow[s3]` for s3://") from None
+            raise self._no_backend(exc) from None
         except ValueError as exc:  # unknown protocol
             raise InputError(f"{self.url}: {exc}") from None
+
+    def _no_backend(self, exc: ImportError) -> InputError:
+        return InputError(
+            f"{self.url}: reading {self.protocol}:// URLs needs an fsspec back-end that is not "
+            f"installed ({exc}); e.g. `pip install fmapflow[s3]` for s3://")
 
     def _fresh(self):
         """:meth:`_fs` with fsspec's listing cache dropped for this path: other processes
@@ -246,13 +248,6 @@ class Location:
         with contextlib.suppress(FileNotFoundError):
             fs.rm(p, recursive=True)
 
-    def open(self, mode: str = "rb"):
-        """A file object (binary modes)."""
-        if self.local:
-            return open(self.path, mode)  # noqa: SIM115 -- the caller closes it
-        fs, p = self._fs()
-        return fs.open(p, mode)
-
     # -- zarr ------------------------------------------------------------------------------
     def zarr_store(self, *, read_only: bool):
         """What :func:`zarr.open_group` opens: the path, or an fsspec-backed store."""
@@ -262,9 +257,7 @@ class Location:
             return FsspecStore.from_url(self.url, storage_options=dict(self.storage_options),
                                         read_only=read_only)
         except ImportError as exc:
-            raise InputError(
-                f"{self.url}: reading {self.protocol}:// URLs needs an fsspec back-end that is "
-                f"not installed ({exc}); e.g. `pip install fmapflow[s3]` for s3://") from None
+            raise self._no_backend(exc) from None
 
 
 def as_location(target: str | os.PathLike | Location, storage_options: Mapping | None = None,
@@ -279,12 +272,3 @@ def as_location(target: str | os.PathLike | Location, storage_options: Mapping |
     if is_url(target):
         return Location(str(target).rstrip("/"), opts)
     return Location(str(_local_path(target)), opts)
-
-
-def read_bytes_at(target: str | os.PathLike | Location,
-                  storage_options: Mapping | None = None) -> io.BytesIO:
-    """The bytes of a file as a seekable buffer (FileNotFoundError if it is missing)."""
-    data = as_location(target, storage_options).read_bytes()
-    if data is None:
-        raise FileNotFoundError(str(target))
-    return io.BytesIO(data)

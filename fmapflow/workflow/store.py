@@ -133,8 +133,6 @@ class RunStore:
     def __init__(self, path: str | Path | Location, mode: str = "r", *,
                  storage_options: dict | None = None):
         self.location = as_location(path, storage_options)
-        self.path: Path | str = (self.location.path if self.location.local
-                                 else self.location.url)
         check_store_path(self.location)
         if not self.location.child("zarr.json").is_file():
             raise InputError(f"{self.path}: not a fmapflow store (no zarr.json)")
@@ -155,6 +153,11 @@ class RunStore:
         self._mode = mode
         # why the last open_task found its node not finished though it had a marker
         self.redo_reason: str | None = None
+
+    @property
+    def path(self) -> Path | str:
+        """The store's local path, or its URL."""
+        return self.location.path if self.location.local else self.location.url
 
     # -- creation (driver) ---------------------------------------------------------------
     @classmethod
