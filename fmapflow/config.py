@@ -13,10 +13,12 @@ from .errors import InputError
 from .maps.registry import get_matcher, matcher_names
 from .network.latent import MU, SIGMA_CUT
 
-__all__ = ["Config", "INITIAL_MAPS", "LATENT_GRAPHS", "LATENT_RANKS"]
+__all__ = ["Config", "GROUPINGS", "INITIAL_MAPS", "LATENT_GRAPHS", "LATENT_RANKS"]
 
 #: Graphs of latent-space pairs at upper levels.
 LATENT_GRAPHS = ("knn", "complete")
+#: Level-1 grouping rules (``Config.grouping``).
+GROUPINGS = ("rigid", "d2")
 #: How (9) chooses the latent dimension.
 LATENT_RANKS = ("gap", "cut")
 
@@ -70,6 +72,14 @@ class Config:
     d2_pairs : int
         Point pairs of each D2 histogram (sampling noise about ``sqrt(64 / d2_pairs)`` in
         L1; grouping does not need more).
+    grouping : {"rigid", "d2"}
+        How the level-1 region growing compares the shapes its D2 kNN graph links:
+        ``"rigid"``, by a cheap match score of each linked pair (the residual of a light
+        rigid alignment, :mod:`fmapflow.workflow.scores`; average linkage,
+        :mod:`fmapflow.network.linkage`); ``"d2"``, by the D2 descriptors alone (the
+        paper).  Measured on mixed collections (``benchmarks/bench_grouping.py``): group
+        purity 0.62 -> 0.88 on generated chairs / stools / tables, 0.91 -> 0.93 on four
+        SHREC'07 classes.
     grouping_knn : int
         k of the D2 kNN graph used for region growing (paper 3.2).
     latent_graph : {"knn", "complete"}
@@ -118,6 +128,7 @@ class Config:
     pair_knn: int = 0
     correspondences: str | None = None
     d2_pairs: int = 32768
+    grouping: str = "rigid"
     grouping_knn: int = 10
     latent_graph: str = "knn"
     latent_knn: int = 10
@@ -143,6 +154,9 @@ class Config:
         if self.latent_rank is not None and self.latent_rank not in LATENT_RANKS:
             raise InputError(f"unknown latent rank rule {self.latent_rank!r}: use "
                              f"{' or '.join(LATENT_RANKS)}")
+        if self.grouping not in GROUPINGS:
+            raise InputError(f"unknown grouping {self.grouping!r}: use "
+                             f"{' or '.join(GROUPINGS)}")
         if self.latent_graph not in LATENT_GRAPHS:
             raise InputError(f"unknown latent graph {self.latent_graph!r}: use "
                              f"{' or '.join(LATENT_GRAPHS)}")

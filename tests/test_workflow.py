@@ -93,6 +93,37 @@ def test_rerun_skips_everything_and_changes_nothing(finished, client, chairs):
     np.testing.assert_array_equal(before.Y, after.Y)
 
 
+def test_grouping_uses_stored_match_scores(finished, client, chairs, tmp_path, caplog):
+    from fmapflow.network.grouping import grouping_graph
+    from fmapflow.network.hierarchy import plan_hierarchy
+
+    store, _ = finished
+    st = RunStore(store, mode="r")
+    d2 = np.asarray(st.root["shapes/d2"][...])
+    edges = np.asarray(st.root["shapes/grouping_edges"][...])
+    costs = np.asarray(st.root["shapes/grouping_costs"][...])
+    # the scored pairs are the grouping graph's, every one scored
+    np.testing.assert_array_equal(edges, grouping_graph(d2, group_size=CFG.group_size,
+                                                        k=CFG.grouping_knn))
+    assert np.isfinite(costs).all() and (costs > 0).all()
+    # the run's level-1 groups are region growing on those scores
+    h = plan_hierarchy(d2, levels=2, group_size=CFG.group_size, knn=CFG.grouping_knn,
+                       seed=CFG.seed, edge_costs=costs)
+    assert st.meta["hierarchy"]["levels"][0] == h.levels[0]
+    # a run killed after the scores, before the plan, reuses them
+    copy = tmp_path / "replan.zarr"
+    shutil.copytree(store, copy)
+    rs = RunStore(copy, mode="r+")
+    meta = dict(rs.root.attrs["fmapflow"])
+    del meta["hierarchy"]
+    rs.root.attrs["fmapflow"] = meta
+    with caplog.at_level("INFO", logger="fmapflow"):
+        again = run_collection(chairs / "shapes", copy, config=CFG, client=client)
+    assert again["finished"] and sum(_computed(again).values()) == 0
+    assert "grouping scores: already done" in caplog.text
+    assert RunStore(copy, mode="r").meta["hierarchy"]["levels"][0] == h.levels[0]
+
+
 def test_damaged_and_missing_blocks_are_recomputed(finished, client, chairs, tmp_path):
     store = tmp_path / "copy.zarr"
     shutil.copytree(finished[0], store)

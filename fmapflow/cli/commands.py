@@ -243,6 +243,7 @@ def _config_from(args: argparse.Namespace) -> Config:
         basis_points=args.basis_points or None, interlatent_pairs=args.interlatent_pairs,
         levels=args.levels, matcher=args.matcher,
         latent_graph=args.latent_graph, latent_knn=args.latent_knn, pair_knn=args.pair_knn,
+        grouping=args.grouping,
         correspondences=args.correspondences, seed=args.seed, initial=args.initial,
         refine_size=args.refine_size, refine_step=args.refine_step,
         latent_rank=args.latent_rank,

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from .. import __version__
-from ..config import INITIAL_MAPS, LATENT_GRAPHS, LATENT_RANKS
+from ..config import GROUPINGS, INITIAL_MAPS, LATENT_GRAPHS, LATENT_RANKS
 from ..log import get_logger
 from ..maps.registry import MATCHERS
 from .commands import (
@@ -176,6 +176,10 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
                    help="initial correspondences: "
                    + "; ".join(f"{name}: {m.summary}" for name, m in MATCHERS.items())
                    + "; auto: rigid or spectral from the meshes (default %(default)s)")
+    r.add_argument("--grouping", default=_D("grouping"), choices=GROUPINGS,
+                   help="how level-1 groups are formed: rigid = D2 neighbours compared by a "
+                   "light rigid alignment (keeps shape families apart); d2 = D2 alone, as "
+                   "in the paper (default %(default)s)")
     r.add_argument("--latent-graph", default=_D("latent_graph"), choices=LATENT_GRAPHS,
                    help="which latent-space pairs get an initial map at upper levels "
                    "(default %(default)s)")

@@ -46,10 +46,13 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ..errors import InputError
+from .linkage import connected_without as _connected_without
+from .linkage import linkage_growing
 
 __all__ = [
     "group_descriptors",
     "group_size_bounds",
+    "grouping_graph",
     "knn_graph",
     "latent_graph",
     "levels_for",
@@ -296,33 +299,6 @@ def _grow(
     return groups
 
 
-def _connected_without(
-    members: list[int], drop: int, indptr: np.ndarray, indices: np.ndarray
-) -> bool:
-    """Whether ``members`` minus ``drop`` stays connected (or was not connected anyway)."""
-
-    def n_components(nodes: set[int]) -> int:
-        seen: set[int] = set()
-        count = 0
-        for s in nodes:
-            if s in seen:
-                continue
-            count += 1
-            stack = [s]
-            seen.add(s)
-            while stack:
-                u = stack.pop()
-                for v in indices[indptr[u] : indptr[u + 1]].tolist():
-                    if v in nodes and v not in seen:
-                        seen.add(v)
-                        stack.append(v)
-        return count
-
-    full = set(members)
-    rest = full - {drop}
-    return n_components(rest) <= n_components(full)
-
-
 def _refine(
     y: np.ndarray,
     labels: np.ndarray,
@@ -393,6 +369,81 @@ def _refine(
     return labels
 
 
+def _growth_graph(y: np.ndarray, k: int, lo: int) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Step 1 of :func:`region_growing`: the kNN graph of the embedded descriptors with
+    the components below ``lo`` nodes joined, and the component labels."""
+    n = y.shape[0]
+    a = _knn_embedded(y, k)
+    _, labels = connected_components(a, directed=False)
+    labels, extra = _merge_small_components(y, labels, lo)
+    if extra:
+        e = np.array(extra)
+        d = np.maximum(np.linalg.norm(y[e[:, 0]] - y[e[:, 1]], axis=1), _MIN_WEIGHT)
+        join = sp.csr_matrix(
+            (np.r_[d, d], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n),
+        )
+        a = a.maximum(join).tocsr()
+    return a, labels
+
+
+def grouping_graph(
+    descriptors: np.ndarray,
+    *,
+    group_size: int = 30,
+    k: int = 10,
+    metric: Metric = "hellinger",
+) -> np.ndarray:
+    """The shape pairs that :func:`region_growing` links: its kNN graph plus the edges
+    joining small components (step 1), each pair once.
+
+    These are the pairs a match score is needed for (``edge_costs`` of
+    :func:`region_growing`): ``O(n k)`` of them.
+
+    Parameters
+    ----------
+    descriptors, group_size, k, metric
+        As for :func:`region_growing`.
+
+    Returns
+    -------
+    ndarray of int64, shape (E, 2)
+        Rows ``(i, j)`` with ``i < j``, sorted; empty when one group is made.
+    """
+    x = _check_descriptors(descriptors)
+    g = _check_int(group_size, "group_size", 1)
+    k = _check_int(k, "k", 1)
+    y = _embed(x, metric)
+    if _n_groups(y.shape[0], g) == 1:
+        return np.empty((0, 2), dtype=np.int64)
+    a, _ = _growth_graph(y, k, group_size_bounds(g)[0])
+    u = sp.triu(a, k=1).tocoo()
+    e = np.stack([u.row, u.col], axis=1).astype(np.int64)
+    return e[np.lexsort((e[:, 1], e[:, 0]))]
+
+
+def _edge_cost_matrix(a: sp.csr_matrix, costs) -> sp.csr_matrix:
+    """Symmetric sparse matrix of ``costs`` on the edges of ``a`` (in
+    :func:`grouping_graph` order); failed scores (NaN, inf) cost twice the largest."""
+    u = sp.triu(a, k=1).tocoo()
+    e = np.stack([u.row, u.col], axis=1)
+    order = np.lexsort((e[:, 1], e[:, 0]))
+    c = np.asarray(costs, dtype=np.float64).ravel()
+    if c.shape != (len(e),):
+        raise InputError(f"edge_costs must have one value per edge of grouping_graph "
+                         f"({len(e)}), got shape {np.shape(costs)}")
+    ok = np.isfinite(c)
+    if (c[ok] < 0).any():
+        raise InputError("edge_costs must be non-negative")
+    top = float(c[ok].max()) if ok.any() else 1.0
+    c = np.where(ok, c, 2.0 * top if top > 0 else 1.0)
+    e = e[order]
+    n = a.shape[0]
+    w = np.maximum(c, _MIN_WEIGHT)
+    m = sp.csr_matrix((np.r_[w, w], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                      shape=(n, n))
+    return m
+
+
 def region_growing(
     descriptors: np.ndarray,
     *,
@@ -401,6 +452,7 @@ def region_growing(
     seed: int = 0,
     metric: Metric = "hellinger",
     refine: bool = True,
+    edge_costs: np.ndarray | None = None,
 ) -> list[np.ndarray]:
     """Partition shapes into groups of similar shapes of about ``group_size``.
 
@@ -433,6 +485,12 @@ def region_growing(
         Distance, see the module docstring.
     refine : bool
         Run step 3.
+    edge_costs : ndarray, shape (E,), optional
+        A dissimilarity of every edge of :func:`grouping_graph` (same arguments, same
+        order), e.g. a cheap match score of the two shapes.  Steps 2-3 then compare
+        shapes by these costs instead of descriptor centroids (average linkage,
+        :func:`fmapflow.network.linkage.linkage_growing`); the graph, the component
+        split and the size bounds stay those of the descriptors.
 
     Returns
     -------
@@ -457,16 +515,10 @@ def region_growing(
     if _n_groups(n, g) == 1:
         return [np.arange(n, dtype=np.int64)]
     lo, hi = group_size_bounds(g)
-    a = _knn_embedded(y, k)
-    _, labels = connected_components(a, directed=False)
-    labels, extra = _merge_small_components(y, labels, lo)
-    if extra:
-        e = np.array(extra)
-        join = sp.csr_matrix(
-            (np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-            shape=(n, n),
-        )
-        a = (a + join).tocsr()
+    a, labels = _growth_graph(y, k, lo)
+    if edge_costs is not None:
+        return linkage_growing(y, _edge_cost_matrix(a, edge_costs), labels,
+                               lambda c: _n_groups(c, g), (lo, hi), seed=seed, refine=refine)
     indptr, indices = a.indptr, a.indices
     tiebreak = np.random.default_rng(seed).permutation(n)
     out = np.empty(n, dtype=np.int64)

@@ -60,6 +60,7 @@ def plan_hierarchy(
     latent: str = "knn",
     latent_knn: int = 10,
     seed: int = 0,
+    edge_costs: np.ndarray | None = None,
 ) -> Hierarchy:
     """Plan the hierarchy of a collection from its shape descriptors.
 
@@ -79,6 +80,11 @@ def plan_hierarchy(
     latent_knn : int
         k of that graph when ``latent="knn"``.
     seed : int
+    edge_costs : ndarray, shape (E,), optional
+        Match scores of the level-1 grouping graph's pairs
+        (:func:`~fmapflow.network.grouping.grouping_graph` with ``group_size`` and ``k =
+        knn``), for region growing by average linkage; upper levels group by the mean D2
+        descriptors of their groups.
 
     Returns
     -------
@@ -99,7 +105,8 @@ def plan_hierarchy(
         if lvl == depth - 1:
             groups = [np.arange(units.shape[0])]
         else:
-            groups = region_growing(units, group_size=group_size, k=knn, seed=seed)
+            groups = region_growing(units, group_size=group_size, k=knn, seed=seed,
+                                    edge_costs=edge_costs if lvl == 0 else None)
         out.append([[int(x) for x in g] for g in groups])
         if lvl > 0:
             edges.append([

@@ -40,13 +40,14 @@ from ..log import get_logger, quiet_dask
 from ..maps.correspondence import read_point_correspondences
 from ..maps.probe import AUTO, resolve_matcher, spread_indices
 from ..maps.registry import ShapeFacts
-from ..network.grouping import levels_for
+from ..network.grouping import grouping_graph, levels_for
 from ..network.hierarchy import Hierarchy, plan_hierarchy
 from . import tasks
 from .access import task_nodes
 from .clusters import cluster_client
 from .lock import store_lock
 from .schema import SHAPES, level_path, network_path
+from .scores import edge_batches
 from .store import RunStore
 from .stored import COMPOSE_BATCH
 
@@ -333,16 +334,62 @@ def _scan(client, store: RunStore, ids: list[str], paths: list[str], cfg: Config
                            "paths": [by_id[r["id"]] for r in ok], "failures": failures})
 
 
-def _plan(client, store: RunStore, cfg: Config) -> tuple[Config, Hierarchy]:
+def _grouping_costs(client, store: RunStore, cfg: Config, d2: np.ndarray, *,
+                    bars: bool = False) -> np.ndarray | None:
+    """Match scores of the level-1 grouping graph (``cfg.grouping="rigid"``), computed by
+    :func:`~fmapflow.workflow.scores.score_edges_task` batches and kept in the store (a
+    rerun reuses them); None when the grouping uses D2 alone or makes one group."""
+    if cfg.grouping != "rigid" or cfg.levels == 1:
+        return None
+    edges = grouping_graph(d2, group_size=cfg.group_size, k=cfg.grouping_knn)
+    if not len(edges):
+        return None
+    if store.has("shapes/grouping_costs") and store.has("shapes/grouping_edges"):
+        kept = np.asarray(store.root["shapes/grouping_edges"][...])
+        if kept.shape == edges.shape and (kept == edges).all():
+            log.info("grouping scores: already done (%d shape pairs)", len(edges))
+            return np.asarray(store.root["shapes/grouping_costs"][...])
+    ids, paths = store.meta["shapes"]["ids"], store.meta["shapes"]["paths"]
+    cfgd, opts = asdict(cfg), dict(store.location.storage_options)
+    t0 = time.perf_counter()
+    futs, rows_of = [], {}
+    for b, rows in enumerate(edge_batches(edges, len(ids))):
+        used, local = np.unique(edges[rows], return_inverse=True)
+        fut = client.submit(tasks.score_edges_task, [(ids[k], paths[k]) for k in used],
+                            local.reshape(-1, 2), cfgd, opts, retries=RETRIES, pure=False,
+                            key=f"scores-{b}-{uuid.uuid4().hex[:8]}")
+        futs.append(fut)
+        rows_of[fut.key] = rows
+    costs = np.full(len(edges), np.nan)
+    prog = _Progress({"grouping scores": len(futs)}, bars=bars)
+    failed: dict[str, str] = {}
+    for fut in prog.track(as_completed(futs)):
+        res = fut.result()
+        costs[rows_of[fut.key]] = res["costs"]
+        failed.update({f["id"]: f["reason"] for f in res["failed"]})
+        prog.update("grouping scores", False)
+    for sid, why in failed.items():
+        log.warning("grouping scores: %s could not be aligned (%s); its pairs count as "
+                    "dissimilar", sid, why)
+    store.write_driver_array("shapes/grouping_edges", SHAPES, edges)
+    store.write_driver_array("shapes/grouping_costs", SHAPES, costs)
+    dt = time.perf_counter() - t0
+    log.info("grouping scores: %d shape pairs in %.1f s (%d tasks)", len(edges), dt, len(futs))
+    return costs
+
+
+def _plan(client, store: RunStore, cfg: Config, *,
+          bars: bool = False) -> tuple[Config, Hierarchy]:
     if "hierarchy" in store.meta and "resolved" in store.meta:
         return Config(**store.meta["resolved"]), Hierarchy.from_json(store.meta["hierarchy"])
     d2 = store.root["shapes/d2"][...]
     manifold = [bool(x) for x in store.root["shapes/manifold"][...]]
     rcfg = _resolve(client, store, cfg, d2, manifold)
+    costs = _grouping_costs(client, store, rcfg, d2, bars=bars)
     fut = client.submit(
         plan_hierarchy, d2, levels=rcfg.levels, group_size=rcfg.group_size,
         knn=rcfg.grouping_knn, latent=rcfg.latent_graph, latent_knn=rcfg.latent_knn,
-        seed=rcfg.seed, pure=False, key=f"grouping-{uuid.uuid4().hex[:8]}",
+        seed=rcfg.seed, edge_costs=costs, pure=False, key=f"grouping-{uuid.uuid4().hex[:8]}",
     )
     h = fut.result()
     nodes = [level_path(lvl + 1, g) for lvl, gs in enumerate(h.levels) for g in range(len(gs))]
@@ -471,7 +518,7 @@ def _run(client, st: RunStore, ids, paths, cfg: Config, *,
     t0 = time.perf_counter()
     store_path = st.location  # with its storage options: the tasks reopen it
     _scan(client, st, ids, paths, cfg, bars=bars)
-    rcfg, h = _plan(client, st, cfg)
+    rcfg, h = _plan(client, st, cfg, bars=bars)
     # nodes with a marker that fail the cheap check (file sizes) are said up front; the
     # tasks' full check (digests) reports the others in their results
     redone: dict[str, str] = {}

@@ -5,7 +5,8 @@ Layout (Zarr v3 directory store; ``N`` shapes, ``K`` basis size, ``m`` samples):
     STORE.zarr/
       zarr.json                 root attrs "fmapflow": format, format_version, config,
                                 versions, inputs (ids and paths), failures, the hierarchy
-      shapes/                   d2 (N, 64), n_vertices (N,), manifold (N,)   [driver]
+      shapes/                   d2 (N, 64), n_vertices (N,), manifold (N,),     [driver]
+                                grouping_edges (E, 2), grouping_costs (E,)
       levels/1/<g>/             one level-1 group of shapes                  [task solve-1-g]
       levels/<l>/<G>/           an upper-level group (latent spaces of level l-1)
           init/<k>/             maps (12) of edges {k, l}, l > k, both ways  [task init-l-G-k]
@@ -103,7 +104,11 @@ SHAPES = NodeSpec("shapes", (
     ArraySpec("d2", ("shape", "d2_bin"), "float64", "D2 shape descriptors (paper 3.2)"),
     ArraySpec("n_vertices", ("shape",), "int64", "vertices of each cleaned mesh"),
     ArraySpec("manifold", ("shape",), "int8", "1 = single-component manifold mesh"),
-))
+    ArraySpec("grouping_edges", ("grouping_pair", "end"), "int64",
+              "shape pairs of the level-1 grouping graph (i < j)"),
+    ArraySpec("grouping_costs", ("grouping_pair",), "float64",
+              "their match scores (rigid alignment residual) for region growing"),
+), optional=("grouping_edges", "grouping_costs"))
 
 LEVEL1 = NodeSpec("level-1 group", (
     ArraySpec("members", ("member",), "int64", "shape indices"),
