@@ -433,6 +433,28 @@ def test_embedded_cluster_is_loopback_and_without_dashboard_takes_no_fixed_port(
     assert not [w for w in caught if "already in use" in str(w.message)]
 
 
+def test_taken_dashboard_port_moves_quietly(caplog):
+    """A second run beside a first (its dashboard port taken) gets another port, says so in
+    the log, and prints no bare 'already in use' warning."""
+    import socket
+    import warnings
+
+    from fmapflow.workflow.run import connect
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        with warnings.catch_warnings(record=True) as caught, \
+                caplog.at_level("INFO", logger="fmapflow"):
+            warnings.simplefilter("always")
+            with connect(workers=1, dashboard=f"127.0.0.1:{port}") as c:
+                assert c.cluster.scheduler.http_server.port != port
+                assert c.dashboard_link and f":{port}/" not in c.dashboard_link
+    assert not [w for w in caught if "already in use" in str(w.message)]
+    assert f"dashboard port {port} is taken" in caplog.text
+
+
 def test_upright_matcher_runs_two_levels(client, chairs, tmp_path):
     """``matcher="upright"``: the level-1 groups store their representatives' normals with
     the rigid data, and the hierarchy's maps are as good as the rigid matcher's."""

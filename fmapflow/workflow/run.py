@@ -19,6 +19,7 @@ import contextlib
 import logging
 import multiprocessing
 import os
+import socket
 import sys
 import time
 import uuid
@@ -160,7 +161,7 @@ def connect(
     kwargs: dict[str, Any] = {
         "n_workers": n, "threads_per_worker": 1, "processes": True,
         # never listen beyond this machine unless the user starts a cluster themselves
-        "host": "127.0.0.1", "dashboard_address": dashboard,
+        "host": "127.0.0.1", "dashboard_address": _free_dashboard(dashboard),
     }
     if dashboard is None:
         # the scheduler still serves its health routes over HTTP, by default on 8787:
@@ -183,6 +184,23 @@ def connect(
         log.info("LocalCluster with %d workers x 1 thread at %s; dashboard %s", n,
                  cluster.scheduler_address, client.dashboard_link)
         yield client
+
+
+def _free_dashboard(address: str | None) -> str | None:
+    """``address``, or the same host on a free port when its port is taken (a second run
+    beside the first): distributed would pick one too, but with a bare UserWarning."""
+    if not address or ":" not in address:
+        return address
+    host, _, port = address.rpartition(":")
+    if not port.isdigit() or int(port) == 0:
+        return address
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sk:
+        try:
+            sk.bind((host or "127.0.0.1", int(port)))
+        except OSError:
+            log.info("dashboard port %s is taken (another run?): using a free one", port)
+            return f"{host}:0"
+    return address
 
 
 PROGRESS_ENV = "FMAPFLOW_PROGRESS"  # 0 / 1: force the live bars off / on
