@@ -25,6 +25,7 @@ import argparse
 import hashlib
 import json
 import os
+import shlex
 import subprocess
 import sys
 import time
@@ -63,14 +64,15 @@ def _tree_sha(folder: Path) -> str:
     return h.hexdigest()
 
 
-def collection_digests(work: Path, *, count: int, workers: int, pairs: int) -> dict:
+def collection_digests(work: Path, *, count: int, workers: int, pairs: int,
+                       run_args: tuple[str, ...] = ()) -> dict:
     coll = work / "collection"
     store = work / "run.zarr"
     t0 = time.perf_counter()
     _fmapflow("generate", "--family", "chairs", "--count", str(count), "--seed", "0",
               "--out", str(coll))
     _fmapflow("run", "--input", str(coll / "shapes"), "--store", str(store),
-              "--workers", str(workers))
+              "--workers", str(workers), *run_args)
     t_run = time.perf_counter() - t0
     status = json.loads(_fmapflow("status", "--store", str(store), "--json"))
     meta = json.loads((store / "zarr.json").read_text())["attributes"]["fmapflow"]
@@ -125,6 +127,8 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2, help="LocalCluster workers (default 2)")
     ap.add_argument("--pairs", type=int, default=16, help="transferred pairs (default 16)")
     ap.add_argument("--out", default=None, help="write the digests as JSON here")
+    ap.add_argument("--run-args", default="", help="extra options of `fmapflow run`, e.g. "
+                    "'--grouping d2' to compare with a reference made before that default")
     ap.add_argument("--check", default=None, help="compare against this JSON; exit 1 if not "
                     "identical")
     args = ap.parse_args()
@@ -138,7 +142,8 @@ def main() -> int:
                               text=True, cwd=HERE).stdout.strip(),
         "planted_solve": planted_digests(work),
         "generated_transfer": collection_digests(work, count=args.count,
-                                                 workers=args.workers, pairs=args.pairs),
+                                                 workers=args.workers, pairs=args.pairs,
+                                                 run_args=tuple(shlex.split(args.run_args))),
     }
     text = json.dumps(res, indent=2)
     print(text)

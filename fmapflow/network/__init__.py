@@ -14,6 +14,7 @@ from .data import (
 from .grouping import (
     group_descriptors,
     group_size_bounds,
+    grouping_graph,
     knn_graph,
     latent_graph,
     levels_for,
@@ -53,6 +54,7 @@ __all__ = [
     "stack_pair_correspondences",
     "group_descriptors",
     "group_size_bounds",
+    "grouping_graph",
     "knn_graph",
     "latent_graph",
     "levels_for",

@@ -52,6 +52,10 @@ from .linalg import col_norms, pcg
 
 log = logging.getLogger("fmapflow.network")
 
+#: Relative duality gap above which an unconverged solve is logged as a warning (below it,
+#: at INFO: a stall at the eps floor that far from tol still gives a usable map).
+WARN_GAP = 0.05
+
 
 class _Normal:
     """Weighted normal equations of (12), grouped by distinct A.
@@ -301,7 +305,10 @@ def _solve_irls(
                 break
         eps = max(eps * eps_decay, eps_min)
     if not converged:
-        log.warning(
+        # A stall at the eps floor with a small certified gap is a usable initial map
+        # (12): worth a warning only when the certificate leaves much on the table.
+        log.log(
+            logging.WARNING if not gap <= WARN_GAP else logging.INFO,
             "interlatent irls stopped after %d iterations (max_iter=%d) before "
             "convergence (gap %.2e, tol %.1e)", it, max_iter, gap, tol,
         )
