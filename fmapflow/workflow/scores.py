@@ -100,8 +100,10 @@ def score_edges_task(items: list[tuple[str, str]], pairs: np.ndarray, config: di
             shape = load_shape(path, shape_id=sid, storage_options=storage_options)
             data[k] = rigid_shape(shape, sample_ids=np.zeros(1, dtype=np.int64), seed=seed,
                                   **SHAPE_OPTIONS)
-        except (ShapeError, ValueError) as exc:  # scanned before: only a changed file
-            failed.append({"id": sid, "reason": str(exc)})
+        except ShapeError as exc:  # scanned before: only a file changed since
+            failed.append({"id": sid, "reason": exc.reason})
+        except Exception as exc:  # one shape must not take the grouping down with it
+            failed.append({"id": sid, "reason": f"{type(exc).__name__}: {exc}"})
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     costs = np.full(len(pairs), np.nan)
     ok = np.array([data[a] is not None and data[b] is not None for a, b in pairs], dtype=bool)
