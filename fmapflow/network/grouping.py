@@ -378,12 +378,23 @@ def _growth_graph(y: np.ndarray, k: int, lo: int) -> tuple[sp.csr_matrix, np.nda
     labels, extra = _merge_small_components(y, labels, lo)
     if extra:
         e = np.array(extra)
-        d = np.maximum(np.linalg.norm(y[e[:, 0]] - y[e[:, 1]], axis=1), _MIN_WEIGHT)
-        join = sp.csr_matrix(
-            (np.r_[d, d], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n),
-        )
-        a = a.maximum(join).tocsr()
+        d = np.linalg.norm(y[e[:, 0]] - y[e[:, 1]], axis=1)
+        a = a.maximum(_symmetric(n, e, d)).tocsr()
     return a, labels
+
+
+def _symmetric(n: int, pairs: np.ndarray, w: np.ndarray) -> sp.csr_matrix:
+    """Symmetric (n, n) matrix with weight ``w`` on each pair (kept if zero)."""
+    w = np.maximum(np.asarray(w, dtype=np.float64), _MIN_WEIGHT)
+    i, j = pairs[:, 0], pairs[:, 1]
+    return sp.csr_matrix((np.r_[w, w], (np.r_[i, j], np.r_[j, i])), shape=(n, n))
+
+
+def _pairs(a: sp.csr_matrix) -> np.ndarray:
+    """The edges of a symmetric graph, each once as ``(i, j)``, ``i < j``, sorted."""
+    u = sp.triu(a, k=1).tocoo()
+    e = np.stack([u.row, u.col], axis=1).astype(np.int64)
+    return e[np.lexsort((e[:, 1], e[:, 0]))]
 
 
 def grouping_graph(
@@ -416,17 +427,13 @@ def grouping_graph(
     if _n_groups(y.shape[0], g) == 1:
         return np.empty((0, 2), dtype=np.int64)
     a, _ = _growth_graph(y, k, group_size_bounds(g)[0])
-    u = sp.triu(a, k=1).tocoo()
-    e = np.stack([u.row, u.col], axis=1).astype(np.int64)
-    return e[np.lexsort((e[:, 1], e[:, 0]))]
+    return _pairs(a)
 
 
 def _edge_cost_matrix(a: sp.csr_matrix, costs) -> sp.csr_matrix:
     """Symmetric sparse matrix of ``costs`` on the edges of ``a`` (in
     :func:`grouping_graph` order); failed scores (NaN, inf) cost twice the largest."""
-    u = sp.triu(a, k=1).tocoo()
-    e = np.stack([u.row, u.col], axis=1)
-    order = np.lexsort((e[:, 1], e[:, 0]))
+    e = _pairs(a)
     c = np.asarray(costs, dtype=np.float64).ravel()
     if c.shape != (len(e),):
         raise InputError(f"edge_costs must have one value per edge of grouping_graph "
@@ -435,13 +442,7 @@ def _edge_cost_matrix(a: sp.csr_matrix, costs) -> sp.csr_matrix:
     if (c[ok] < 0).any():
         raise InputError("edge_costs must be non-negative")
     top = float(c[ok].max()) if ok.any() else 1.0
-    c = np.where(ok, c, 2.0 * top if top > 0 else 1.0)
-    e = e[order]
-    n = a.shape[0]
-    w = np.maximum(c, _MIN_WEIGHT)
-    m = sp.csr_matrix((np.r_[w, w], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-                      shape=(n, n))
-    return m
+    return _symmetric(a.shape[0], e, np.where(ok, c, 2.0 * top if top > 0 else 1.0))
 
 
 def region_growing(
