@@ -58,7 +58,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from fmapflow.apps.coseg import cosegment  # noqa: E402
-from fmapflow.apps.coseg_io import shape_coseg_inputs  # noqa: E402
+from fmapflow.apps.coseg_io import coseg_network, shape_coseg_inputs  # noqa: E402
 from fmapflow.evaluation.datasets import read_seg  # noqa: E402
 from fmapflow.evaluation.metrics import coseg_accuracy, coseg_label_matching  # noqa: E402
 from fmapflow.maps.registry import matcher_names  # noqa: E402
@@ -81,6 +81,7 @@ def _finished(store: Path) -> bool:
 
 
 RUN_ARGS: list[str] = []  # --run-args
+LATENT = ["coarse"]  # --latent
 
 
 def build_network(input_dir: Path, store: Path, *, extra: list[str], build: bool) -> dict:
@@ -102,10 +103,10 @@ def build_network(input_dir: Path, store: Path, *, extra: list[str], build: bool
 def load_inputs(store: Path) -> tuple:
     """(net, ids, inputs, seconds) of a finished store."""
     st = open_store(store)
-    net = st.network
+    net = coseg_network(st, LATENT[0])  # as `fmapflow coseg --latent`
     ids = [str(s) for s in net.shape_ids]
     t0 = time.perf_counter()
-    inputs = [shape_coseg_inputs(st, sid) for sid in ids]
+    inputs = [shape_coseg_inputs(st, sid, size=net.K) for sid in ids]
     return net, ids, inputs, time.perf_counter() - t0
 
 
@@ -359,11 +360,14 @@ def main(argv=None) -> int:
     p.add_argument("--merge-on", choices=["mrf", "nearest"], default="mrf",
                    help="statistics of instance merging: MRF segments or nearest prototypes")
     p.add_argument("--heat", type=float, default=8.0)
+    p.add_argument("--latent", choices=["coarse", "all"], default="coarse",
+                   help="a refined network's latent functions read (fmapflow coseg --latent)")
     p.add_argument("--min-silhouette", type=float, default=None,
                    help="the one-part floor of the refined method (default: cosegment's)")
     args = p.parse_args(argv)
     RUN_ARGS.extend(args.run_args.split())
     METHODS[:] = args.methods
+    LATENT[:] = [args.latent]
     args.work.mkdir(parents=True, exist_ok=True)
     options = {"merge_effect": args.merge_effect,
                "merge_area_ratio": args.merge_area_ratio, "merge_on": args.merge_on,
@@ -373,7 +377,7 @@ def main(argv=None) -> int:
         options["min_silhouette"] = args.min_silhouette
     build = not args.no_build
     doc = {"benchmark": "coseg", "data": str(args.data), "work": str(args.work),
-           "command": " ".join(sys.argv), "options": options,
+           "command": " ".join(sys.argv), "options": options, "latent": args.latent,
            "methods": {"refined": "(14) groups, then spatial splitting of the consistent "
                        "latent span, instance merging, MRF (15)-(17) (fmapflow coseg "
                        "default)", "refined-exclusive": "refined, then parts that are "

@@ -10,6 +10,7 @@ import pytest
 
 from fmapflow.cli import main
 from fmapflow.config import Config
+from fmapflow.errors import InputError
 from fmapflow.evaluation.datasets import read_seg
 from fmapflow.geometry.mesh import read_trimesh
 from fmapflow.workflow.store import RunStore
@@ -134,3 +135,46 @@ def test_number_of_parts_can_be_forced_or_floored(run, tmp_path):
     doc = json.loads((out / "coseg.json").read_text())
     assert doc["n_parts"] == 1
     assert all(set(c) <= {"0", "-1"} for c in doc["label_counts"].values())
+
+
+def test_refined_run_is_cosegmented_through_its_coarse_latent_functions(run, tmp_path):
+    """A refined run (K 20 -> 30) is co-segmented at its basis size through the latent
+    functions of (8) (MapNetwork.coarse): its labels beat those read through the whole
+    refined network (ill-conditioned latent bases).  Measured here: 0.61 against 0.46
+    (unrefined run 0.77); on 24 generated chairs 0.68 / 0.33, on the COSEG chairs 0.92 /
+    0.38 (benchmarks/README.md).  ``latent="all"`` reads the whole refined network."""
+    from fmapflow.apps import coseg_io
+    from fmapflow.evaluation.metrics import coseg_accuracy
+    from fmapflow.workflow import connect, run_collection
+    from fmapflow.workflow.stored import open_store
+
+    _, coll, _ = run
+    store = tmp_path / "refined.zarr"
+    with connect(workers=1, dashboard=None) as client:
+        run_collection(coll / "shapes", store, client=client,
+                       config=Config(levels=1, basis_size=20, samples=40, refine_size=30,
+                                     refine_step=5, refine_points=150))
+    st = open_store(store)
+    assert st.network.K == 30
+    net = coseg_io.coseg_network(st)
+    assert net.K == 20 and 1 <= net.latent_dim <= 20
+
+    def accuracy(out):
+        truth, areas, pred = [], [], []
+        for s in out["ids"]:
+            m = read_trimesh(coll / "shapes" / f"{s}.obj")
+            V, F = np.asarray(m.vertices), np.asarray(m.faces)
+            areas.append(np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]],
+                                                 V[F[:, 2]] - V[F[:, 0]]), axis=1) / 2)
+            truth.append(read_seg(coll / "labels" / f"{s}.seg"))
+            pred.append(out["file_labels"][s])
+        return coseg_accuracy(pred, truth, areas)
+
+    out = coseg_io.cosegment_run(store)
+    assert out["inputs"][out["ids"][0]]["coeffs"].shape[1] == 20
+    coarse = accuracy(out)
+    whole = accuracy(coseg_io.cosegment_run(store, latent="all"))
+    assert coarse >= 0.55 and coarse >= whole + 0.08, (coarse, whole)
+    assert coseg_io.coseg_network(st, "all").K == 30
+    with pytest.raises(InputError, match="latent must be one of"):
+        coseg_io.coseg_network(st, "fine")

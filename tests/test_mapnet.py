@@ -194,3 +194,58 @@ def test_constructor_validates():
     mn = MapNetwork(Y=Y, Y_pinv=np.linalg.pinv(Y), basis_sizes=np.array([4, 4]))
     with pytest.raises(ValueError):
         mn.Y[0, 0, 0] = 2.0  # read-only arrays: the network is immutable
+
+
+def _refined_like(N=6, k0=8, k=14, L0=6, extra=5, seed=0):
+    """A network as the refinement leaves it: L0 coarse latent functions with most of
+    their energy in the first k0 coefficients (plus a little above), and ``extra``
+    high-frequency latent functions that live on one shape each, tiny elsewhere (what makes
+    the refined A_i ill-conditioned)."""
+    rng = np.random.default_rng(seed)
+    A = np.zeros((N, k, L0 + extra))
+    for i in range(N):
+        Q = np.linalg.qr(rng.normal(size=(k0, k0)))[0][:, :L0]
+        A[i, :k0, :L0] = Q / np.sqrt(N)
+        A[i, k0:, :L0] = 0.05 * rng.normal(size=(k - k0, L0)) / np.sqrt(N)
+        tail = 1e-4 * rng.normal(size=(k - k0, extra))
+        tail[:, i % extra] = rng.normal(size=k - k0)  # shape i carries extra function i
+        A[i, k0:, L0:] = tail
+    A[:, :, L0:] /= np.linalg.norm(A[:, :, L0:], axis=(0, 1))
+    Y = np.stack([np.linalg.pinv(a, rcond=1e-12) for a in A])
+    return MapNetwork(Y=Y, Y_pinv=A, basis_sizes=np.full(N, k), shape_ids=None), k0, L0
+
+
+def test_coarse_view_keeps_the_low_frequency_latent_functions():
+    net, k0, L0 = _refined_like()
+    assert max(np.linalg.cond(a) for a in net.Y_pinv) > 1e3  # as a refined network's
+    c = net.coarse(k0)
+    assert c.K == k0 and c.latent_dim == L0 and c.meta["coarse"] == k0
+    np.testing.assert_array_equal(c.Y_pinv, net.Y_pinv[:, :k0, :L0])
+    assert max(np.linalg.cond(a) for a in c.Y_pinv) < 1.01  # orthonormal columns
+    for i, j in [(0, 1), (2, 5), (4, 3)]:
+        np.testing.assert_allclose(c.map(i, j), c.Y_pinv[j] @ np.linalg.pinv(c.Y_pinv[i]),
+                                   atol=1e-12)
+    # a network no larger than the size is returned as it is; so is an unrefined one
+    assert net.coarse(net.K) is net and c.coarse(k0) is c
+    # the coarse functions keep ~98 % of their energy below k0: kept at a stricter 0.95 too
+    assert net.coarse(k0, min_energy=0.95).latent_dim == L0
+    with pytest.raises(InputError, match="no latent function"):
+        net.coarse(2, min_energy=1.0)
+    for bad in ({"size": 0}, {"size": True}, {"size": k0, "min_energy": 0.0},
+                {"size": k0, "min_energy": 1.5}):
+        with pytest.raises(InputError):
+            net.coarse(**bad)
+
+
+def test_coarse_view_keeps_smaller_bases_padded():
+    net, k0, L0 = _refined_like()
+    A = np.array(net.Y_pinv)
+    A[1, k0 - 2:] = 0.0  # shape 1 has K_1 = k0 - 2 eigenfunctions
+    ks = np.full(net.n_shapes, net.K)
+    ks[1] = k0 - 2
+    Y = np.stack([np.linalg.pinv(a, rcond=1e-12) for a in A])
+    Y = Y * (np.arange(net.K)[None, None, :] < ks[:, None, None])
+    c = MapNetwork(Y=Y, Y_pinv=A, basis_sizes=ks).coarse(k0)  # validated on construction
+    assert c.basis_sizes.tolist() == [k0, k0 - 2] + [k0] * (net.n_shapes - 2)
+    assert not np.any(c.Y[1, :, k0 - 2:])
+    assert c.map(0, 1).shape == (k0 - 2, k0)

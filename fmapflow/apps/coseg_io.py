@@ -33,6 +33,13 @@ consistent latent span into parts by joint clustering of the heat-smoothed face
 indicators of all shapes in the latent space, merges intrinsically identical clusters
 (repeated instances), and solves (15) with area-weighted unaries and length-weighted (17);
 ``"subspaces"`` is the paper's 5.1 as written (labels = the groups of (14)).
+
+Refined runs.  A network refined beyond the run's ``basis_size`` (Consistent ZoomOut) is
+co-segmented at ``basis_size``, through its coarse latent functions
+(:meth:`fmapflow.network.MapNetwork.coarse`, :func:`coseg_network`): its other latent
+functions live in high frequencies and partly on a few shapes only, and read through them
+the face indicators no longer cluster by part (COSEG chairs: accuracy 0.975 -> 0.28 with
+the upright matcher, 0.931 -> 0.381 with the rigid one; benchmarks/README.md).
 """
 
 from __future__ import annotations
@@ -45,9 +52,11 @@ from typing import Any
 import numpy as np
 from matplotlib import colormaps
 
+from ..config import stored_refined
 from ..errors import InputError
 from ..evaluation.datasets import read_seg
 from ..log import get_logger
+from ..network import MapNetwork
 from ..workflow.store import jsonable
 from ..workflow.stored import StoredNetwork
 from . import render as R
@@ -55,14 +64,33 @@ from .coseg import cosegment, face_adjacency
 from .explore import _store
 from .part_names import TABLE_FILE, read_label_table, vote_part_names
 
-__all__ = ["GALLERY_SHAPES", "shape_coseg_inputs", "cosegment_run", "write_cosegmentation",
-           "render_labels"]
+__all__ = ["GALLERY_SHAPES", "coseg_network", "shape_coseg_inputs", "cosegment_run",
+           "write_cosegmentation", "render_labels"]
 
 GALLERY_SHAPES = 12
 
 
-def shape_coseg_inputs(st: StoredNetwork, shape_id: str) -> dict[str, Any]:
+LATENT_CHOICES = ("coarse", "all")
+
+
+def coseg_network(st: StoredNetwork, latent: str = "coarse") -> MapNetwork:
+    """The network a run is co-segmented with: the stored one, or for a refined run
+    (``latent="coarse"``) its coarse latent functions at the run's ``basis_size`` (module
+    docstring).  ``latent="all"``: the refined network as stored."""
+    if latent not in LATENT_CHOICES:
+        raise InputError(f"latent must be one of {LATENT_CHOICES}, got {latent!r}")
+    net = st.network
+    if latent == "coarse" and stored_refined(st.config):
+        net = net.coarse(int(st.config["basis_size"]))
+    return net
+
+
+def shape_coseg_inputs(st: StoredNetwork, shape_id: str, *,
+                       size: int | None = None) -> dict[str, Any]:
     """Inputs of :func:`cosegment` for one shape of a run, from its stored basis and mesh.
+
+    ``size``: the first ``size`` eigenfunctions of the stored basis only (the basis size of
+    :func:`coseg_network`); default all.
 
     Returns
     -------
@@ -75,7 +103,7 @@ def shape_coseg_inputs(st: StoredNetwork, shape_id: str) -> dict[str, Any]:
     basis = st.basis(shape_id)
     shape = st.mesh(shape_id, check=True)
     V, F = np.asarray(shape.vertices), np.asarray(shape.faces)
-    Phi = basis.evecs
+    Phi = basis.evecs if size is None else basis.evecs[:, :int(size)]
     fa = np.asarray(shape.face_areas, dtype=float)
     a = shape.vertex_areas
     gram = Phi.T @ (a[:, None] * Phi)
@@ -87,7 +115,8 @@ def shape_coseg_inputs(st: StoredNetwork, shape_id: str) -> dict[str, Any]:
     else:  # the loaded triangle list, trailing removed faces included
         n_file = int(len(st.mesh_file(shape_id).faces))
     return {"coeffs": coeffs, "edges": edges, "weights": weights, "lengths": lengths,
-            "areas": fa, "evals": np.asarray(basis.evals, dtype=float), "vertices": V,
+            "areas": fa, "evals": np.asarray(basis.evals, dtype=float)[:Phi.shape[1]],
+            "vertices": V,
             "faces": F, "source_face_ids": shape.source_face_ids, "n_file_faces": n_file}
 
 
@@ -157,7 +186,7 @@ def truth_part_names(st: StoredNetwork, ids, labels, inputs) -> dict[int, str]:
 
 def cosegment_run(store, *, threshold: float = 0.9, smoothness: float = 1.0,
                   shapes: int | None = None, backend: str = "auto", method: str = "refined",
-                  **options) -> dict[str, Any]:
+                  latent: str = "coarse", **options) -> dict[str, Any]:
     """Co-segment the shapes of a finished run (module docstring).
 
     Parameters
@@ -167,6 +196,9 @@ def cosegment_run(store, *, threshold: float = 0.9, smoothness: float = 1.0,
         See :func:`fmapflow.apps.coseg.cosegment`.
     shapes : int, optional
         Solve the MRFs of the first N shapes only (the parts still come from all shapes).
+    latent : {"coarse", "all"}
+        For a refined run: the latent functions of its ``basis_size`` (default), or all of
+        the refined network's (:func:`coseg_network`; no difference for unrefined runs).
     **options
         Further keyword options of :func:`~fmapflow.apps.coseg.cosegment` (``heat``,
         ``max_parts``, ``n_parts``, ``merge_effect``, ``seed``, ...).
@@ -186,14 +218,14 @@ def cosegment_run(store, *, threshold: float = 0.9, smoothness: float = 1.0,
     st = _store(store)
     if "shapes" not in st.meta:
         raise InputError(f"{st.path}: the run has not got past the scan; rerun it")
-    net = st.network
+    net = coseg_network(st, latent)
     all_ids = [str(s) for s in net.shape_ids]
     n_use = len(all_ids) if shapes is None else min(int(shapes), len(all_ids))
     ids = all_ids[:n_use]
     t1 = time.perf_counter()
     # every shape's face coefficients take part in the parts (all methods see the whole
     # network); the MRFs are solved for the first n_use shapes only
-    inputs = {sid: shape_coseg_inputs(st, sid) for sid in all_ids}
+    inputs = {sid: shape_coseg_inputs(st, sid, size=net.K) for sid in all_ids}
     t2 = time.perf_counter()
     seq = [inputs[sid] for sid in all_ids]
     try:
@@ -243,7 +275,7 @@ def render_labels(meshes, labels, titles, path, *, n_labels: int, ncols: int | N
 def write_cosegmentation(store, *, out, threshold: float = 0.9, smoothness: float = 1.0,
                          shapes: int | None = None, plot: bool = True,
                          backend: str = "auto", method: str = "refined",
-                         **options) -> dict[str, Any]:
+                         latent: str = "coarse", **options) -> dict[str, Any]:
     """:func:`cosegment_run`, then ``out/<id>.seg``, ``out/coseg.json`` and (``plot``)
     ``out/coseg.png``.  Returns the JSON written.
 
@@ -254,7 +286,7 @@ def write_cosegmentation(store, *, out, threshold: float = 0.9, smoothness: floa
     on each segmented shape), ``label_counts`` (file faces per label), ``energies``,
     ``clustering`` (silhouettes, merge effects), ``seconds``."""
     run = cosegment_run(store, threshold=threshold, smoothness=smoothness, shapes=shapes,
-                        backend=backend, method=method, **options)
+                        backend=backend, method=method, latent=latent, **options)
     res, ids = run["result"], run["ids"]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

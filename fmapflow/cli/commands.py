@@ -202,7 +202,8 @@ def _cmd_coseg(args: argparse.Namespace) -> int:
                                min_silhouette=args.min_silhouette,
                                merge_effect=args.merge_effect,
                                merge_area_ratio=args.merge_area_ratio,
-                               merge_exclusive=args.merge_exclusive, heat=args.heat)
+                               merge_exclusive=args.merge_exclusive, heat=args.heat,
+                               latent=args.latent)
     names = res.get("part_names")
     parts = (", ".join(names.get(str(k), f"part {k}") for k in range(res["n_parts"]))
              if names else " ".join(str(g) for g in res["parts"]))

@@ -454,6 +454,10 @@ def _add_coseg(sub) -> None:
                    "them (refined only)")
     c.add_argument("--heat", type=float, default=8.0,
                    help="heat-kernel smoothing of the face indicators (default 8)")
+    c.add_argument("--latent", choices=["coarse", "all"], default="coarse",
+                   help="a refined run (--refine-size) is read through the latent functions "
+                   "of its basis size (coarse, default: robust on man-made shapes) or all "
+                   "of the refined network's (all: more parts on organic shapes)")
     c.add_argument("--no-plot", action="store_true", help="no coseg.png")
     c.set_defaults(func=_cmd_coseg)
 

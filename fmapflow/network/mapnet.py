@@ -205,6 +205,66 @@ class MapNetwork:
         top = norms.max(axis=1, keepdims=True)
         return norms > tol * np.where(top > 0, top, np.inf)
 
+    def coarse(self, size: int, *, min_energy: float = 0.8) -> MapNetwork:
+        """The network seen through the first ``size`` eigenfunctions of every shape.
+
+        A refined network (:mod:`fmapflow.network.refine`, Consistent ZoomOut) holds, besides
+        the latent functions of (8) carried to the larger basis, latent functions that live
+        in its higher frequencies, and some of them only on a few shapes: their latent
+        bases ``A_i = Y_i^+`` are ill-conditioned (condition numbers in the thousands on
+        the COSEG chairs at K = 60, against 1.4 before the refinement), so ``Y_i`` amplifies
+        what it reads by as much.  The applications that read latent coordinates ``Y_i f``
+        of functions (co-segmentation (14)-(17)) want the coarse, shared latent functions
+        instead.  This keeps latent function l when at least ``min_energy`` of its squared
+        norm over all shapes lies in the first ``size`` coefficients, cuts the bases to
+        those coefficients (``A_i[:size, kept]``) and takes their pseudo-inverses.
+
+        The refinement rotates its latent basis to the gauge of the network it refines
+        (:func:`~fmapflow.network.refine.align_gauge`), so the kept functions are those of
+        (8), now fitted at the larger size.  A network with ``K <= size`` is returned as
+        it is.
+
+        Parameters
+        ----------
+        size : int
+            Eigenfunctions per shape of the coarse network (the run's ``basis_size``).
+        min_energy : float
+            Fraction, in (0, 1], of a latent function's energy that must lie in the first
+            ``size`` coefficients.
+
+        Returns
+        -------
+        MapNetwork
+            Basis sizes ``min(K_i, size)``; ``meta["coarse"] = size``.
+
+        Raises
+        ------
+        InputError
+            For a size below 1, a fraction outside (0, 1] or no latent function at that
+            size.
+        """
+        if isinstance(size, bool) or int(size) < 1:
+            raise InputError(f"coarse size must be a positive integer, got {size!r}")
+        if not 0.0 < float(min_energy) <= 1.0:
+            raise InputError(f"min_energy must lie in (0, 1], got {min_energy!r}")
+        size = int(size)
+        if size >= self.K:
+            return self
+        A = self.Y_pinv[:, :size]  # (N, size, L)
+        low = np.einsum("nkl,nkl->l", A, A)
+        total = np.einsum("nkl,nkl->l", self.Y_pinv, self.Y_pinv)
+        keep = (total > 0) & (low >= float(min_energy) * total)
+        if not keep.any():
+            raise InputError(f"no latent function has {min_energy:.0%} of its energy in "
+                             f"the first {size} eigenfunctions")
+        Ac = np.ascontiguousarray(A[:, :, keep])
+        ks = np.minimum(self.basis_sizes, size)
+        Yc = np.linalg.pinv(Ac, rcond=1e-6)  # (N, L', size)
+        # pinv leaves round-off where A has zero rows (beyond K_i); the format wants zeros
+        Yc = Yc * (np.arange(size)[None, None, :] < ks[:, None, None])
+        return MapNetwork(Y=Yc, Y_pinv=Ac, basis_sizes=ks, shape_ids=self.shape_ids,
+                          meta={**self.meta, "coarse": size})
+
     # ---------------------------------------------------------------------------------------
 
     def save(self, path: str | Path) -> None:
