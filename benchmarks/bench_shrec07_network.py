@@ -18,12 +18,18 @@ counts as an error).  Methods, all measured in one run on the same initial maps:
     (:func:`fmapflow.network.refine.consistent_zoomout`, K 30 -> ``Config.refine_size``
     in steps of ``refine_step`` on ``refine_points`` farthest vertices per shape, the D2
     kNN pair graph of ``refine_knn`` neighbours, as a run does), point maps by latent
-    embeddings (:func:`~fmapflow.network.refine.latent_pointmap`);
+    embeddings (:func:`~fmapflow.network.refine.latent_pointmap`); ``refined_raw``: the
+    same without the refinement's last step (orthogonal latent bases), for comparison;
 (d) ``pyfm``: pyFM's functional map network (``pyFM.FMN``: consistent latent basis and
     consistent ZoomOut, Huang et al. 2020), fed the initial functional maps of the same
     matcher (``X_ij`` = the pull-back fmap of the reverse match, in pyFM's convention
     ``maps[(i, j)] : F_i -> F_j``, ``(K_j, K_i)``), from ``M_init`` = 20 to 60 in steps of
     5 with ICSM weights; point maps from its final complete vertex maps.
+
+Function transfer (``*_fn``): a Gaussian bump of geodesic width 0.05 sqrt(area) at every
+ground-truth point of the source, carried by the functional map (``network``: X_ij of (c)
+at K = 30; ``refined`` / ``refined_raw``: ``Y_j^+ Y_i`` at K = 60), located on the target
+by its maximum and scored like a point.
 
 Functional maps are converted to point maps by spectral nearest neighbours in the K = 30
 basis (``X_ij`` is ``(K_j, K_i)``: ``evecs_i[v] @ X_ij^T`` is looked up among the rows of
@@ -99,7 +105,8 @@ CLASSES = ("human", "fourleg", "armadillo", "airplane")
 K_MATCH = 100  # eigenpairs of the matcher (descriptors)
 K_NET = 30  # the network's functional space (paper)
 METHODS = ("initial", "initial_k30", "lowrank", "network", "network_zoomout", "refined",
-           "pyfm")
+           "refined_raw", "pyfm", "network_fn", "refined_fn", "refined_raw_fn")
+BUMP = 0.05  # width of the transferred bumps, in units of sqrt(source area)
 # symmetry / reliability experiments: options of match_samples
 VARIANTS = {
     "orient": {"n_candidates": 1, "round_trip": None},
@@ -205,8 +212,9 @@ def zoomout_points(X, shapes, i, j, verts, k_end=60):
     return sm.map_vertices(match, src, dst, verts, feature_weight=0.0)
 
 
-def run_refined(shapes, res):
-    """The run's consistent refinement (its defaults) of the network of ``res``."""
+def run_refined(shapes, res, *, orthogonal=True):
+    """The run's consistent refinement (its defaults) of the network of ``res``
+    (``orthogonal=False``: without its final step, for comparison)."""
     # a run's defaults on these meshes with the spectral matcher
     size, _ = refinement_defaults(Config(matcher="spectral"), [True])
     cfg = Config(matcher="spectral", refine_size=size)
@@ -218,8 +226,23 @@ def run_refined(shapes, res):
     pairs = latent_graph(d2, graph="knn", k=cfg.refine_knn)
     t0 = time.perf_counter()
     ref = consistent_zoomout(ev, res["net"].Y, res["net"].Y_pinv, pairs,
-                             k_end=cfg.refine_size, step=cfg.refine_step)
+                             k_end=cfg.refine_size, step=cfg.refine_step,
+                             orthogonal=orthogonal)
     return ref, time.perf_counter() - t0
+
+
+def bump_points(X, shapes, i, j, rows_i):
+    """Function transfer: a Gaussian bump (geodesic width ``BUMP`` sqrt(area)) at every
+    ground-truth point of shape i, carried to j by the functional map X (K_j, K_i) in
+    the bases' first K_i / K_j eigenfunctions, located by its maximum on j."""
+    bi, bj = shapes[i]["basis"], shapes[j]["basis"]
+    ki, kj = X.shape[1], X.shape[0]
+    Ei = np.asarray(bi.evecs)[: rows_i.shape[1], :ki]
+    Ej = np.asarray(bj.evecs)[: bj.n_vertices, :kj]
+    sigma = BUMP * np.sqrt(shapes[i]["mesh"].area)
+    f = np.exp(-0.5 * (rows_i.T / sigma) ** 2)  # (n_i, points)
+    coef = Ei.T @ (np.asarray(bi.mass)[: len(Ei), None] * f)
+    return np.argmax(Ej @ (X @ coef), axis=0)
 
 
 def refined_points(ref, shapes, i, j, verts):
@@ -396,8 +419,15 @@ def shrec_class(name, root, cache, args, pyfm_ok):
                                                                      points[i]), i))
     times["network_zoomout_ms_per_pair"] = 1e3 * (time.perf_counter() - t0) / len(pairs)
     ref, times["refine_s"] = run_refined(shapes, res)
+    raw, _ = run_refined(shapes, res, orthogonal=False)
     for i, j in pairs:
         errs["refined"].append(err(j, refined_points(ref, shapes, i, j, points[i]), i))
+        errs["refined_raw"].append(err(j, refined_points(raw, shapes, i, j, points[i]), i))
+        errs["network_fn"].append(err(j, bump_points(network_maps(res, i, j)["network"],
+                                                     shapes, i, j, rows[i]), i))
+        for key, r in (("refined_fn", ref), ("refined_raw_fn", raw)):
+            X = r.Y_pinv[j] @ r.Y[i]
+            errs[key].append(err(j, bump_points(X, shapes, i, j, rows[i]), i))
     # (d) pyFM, fed the matcher's fmaps: maps[(i, j)] = F_i -> F_j = pull-back of j -> i
     if pyfm_ok:
         fm = {(int(i), int(j)): primary[(j, i)].fmap for i, j in pairs}

@@ -140,9 +140,9 @@ def test_number_of_parts_can_be_forced_or_floored(run, tmp_path):
 def test_refined_run_is_cosegmented_through_its_coarse_latent_functions(run, tmp_path):
     """A refined run (K 20 -> 30) is co-segmented at its basis size through the latent
     functions of (8) (MapNetwork.coarse): its labels beat those read through the whole
-    refined network (ill-conditioned latent bases).  Measured here: 0.61 against 0.46
-    (unrefined run 0.77); on 24 generated chairs 0.68 / 0.33, on the COSEG chairs 0.92 /
-    0.38 (benchmarks/README.md).  ``latent="all"`` reads the whole refined network."""
+    refined network, whose high-frequency latent functions scatter the parts.  Measured
+    here: 0.77 against 0.57 (unrefined run 0.77); COSEG chairs (upright) 0.975 / 0.769
+    (benchmarks/README.md).  ``latent="all"`` reads the whole refined network."""
     from fmapflow.apps import coseg_io
     from fmapflow.evaluation.metrics import coseg_accuracy
     from fmapflow.workflow import connect, run_collection
@@ -174,7 +174,7 @@ def test_refined_run_is_cosegmented_through_its_coarse_latent_functions(run, tmp
     assert out["inputs"][out["ids"][0]]["coeffs"].shape[1] == 20
     coarse = accuracy(out)
     whole = accuracy(coseg_io.cosegment_run(store, latent="all"))
-    assert coarse >= 0.55 and coarse >= whole + 0.08, (coarse, whole)
+    assert coarse >= 0.65 and coarse >= whole + 0.1, (coarse, whole)
     assert coseg_io.coseg_network(st, "all").K == 30
     with pytest.raises(InputError, match="latent must be one of"):
         coseg_io.coseg_network(st, "fine")

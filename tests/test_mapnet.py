@@ -197,10 +197,9 @@ def test_constructor_validates():
 
 
 def _refined_like(N=6, k0=8, k=14, L0=6, extra=5, seed=0):
-    """A network as the refinement leaves it: L0 coarse latent functions with most of
+    """A network as a refinement may leave it: L0 coarse latent functions with most of
     their energy in the first k0 coefficients (plus a little above), and ``extra``
-    high-frequency latent functions that live on one shape each, tiny elsewhere (what makes
-    the refined A_i ill-conditioned)."""
+    high-frequency latent functions that live on one shape each, tiny elsewhere."""
     rng = np.random.default_rng(seed)
     A = np.zeros((N, k, L0 + extra))
     for i in range(N):
@@ -217,7 +216,7 @@ def _refined_like(N=6, k0=8, k=14, L0=6, extra=5, seed=0):
 
 def test_coarse_view_keeps_the_low_frequency_latent_functions():
     net, k0, L0 = _refined_like()
-    assert max(np.linalg.cond(a) for a in net.Y_pinv) > 1e3  # as a refined network's
+    assert max(np.linalg.cond(a) for a in net.Y_pinv) > 1e3  # the localized functions
     c = net.coarse(k0)
     assert c.K == k0 and c.latent_dim == L0 and c.meta["coarse"] == k0
     np.testing.assert_array_equal(c.Y_pinv, net.Y_pinv[:, :k0, :L0])

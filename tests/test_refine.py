@@ -11,6 +11,7 @@ from fmapflow.errors import InputError
 from fmapflow.geometry import compute_basis
 from fmapflow.geometry.mesh import shape_from_arrays
 from fmapflow.geometry.sampling import farthest_point_sample
+from fmapflow.network.linalg import polar_factor
 from fmapflow.network.refine import (
     consistent_zoomout,
     latent_pointmap,
@@ -119,15 +120,17 @@ def test_synchronize_recovers_consistent_maps_exactly():
 
 def test_members_refinement_equals_the_shape_refinement_with_one_shape_per_member(planted):
     """refine_members with one representative per member and Y_a^+ = I is the shape-level
-    refinement at a fixed size (same point maps, fits, weights and eigenproblem)."""
+    refinement at a fixed size (same point maps, fits, weights and eigenproblem) up to the
+    shape level's final orthogonalization (its step 4: the polar factors of the bases)."""
     ev = [np.asarray(b.evecs)[::5, :K0] for b in planted["bases"]]
     A0 = planted["Yp"]  # (N, K0, K0): the members' current maps into the group
     pairs = _pairs()
     one = consistent_zoomout(ev, planted["Y"], A0, pairs, sizes=[K0])
     Ybar, Ybar_pinv, _ = refine_members(ev, [np.eye(K0)] * N, np.arange(N), A0, pairs,
                                         latent_dim=K0, rounds=1)
+    Q = polar_factor(Ybar_pinv)
     for i, j in [(0, 1), (3, 2), (4, 0)]:
-        assert np.allclose(Ybar_pinv[j] @ Ybar[i], one.Y_pinv[j] @ one.Y[i], atol=1e-6)
+        assert np.allclose(Q[j] @ Q[i].T, one.Y_pinv[j] @ one.Y[i], atol=1e-6)
 
 
 def test_members_refinement_keeps_the_maps_within_members():
@@ -182,3 +185,51 @@ def test_gauge_alignment_keeps_the_maps_and_returns_to_the_reference():
     Q = np.linalg.qr(rng.normal(size=(6, 6)))[0]
     out = align_gauge(A @ Q, 3.0 * A)
     assert np.allclose(out, 3.0 * A, atol=1e-10)
+
+
+def test_polar_factor_is_scipys_and_nearest_orthogonal():
+    """polar_factor against scipy.linalg.polar (the library reference), square and wide."""
+    import scipy.linalg
+
+    rng = np.random.default_rng(7)
+    A = rng.normal(size=(4, 6, 6))
+    A[1] = A[1] @ np.diag([1, 1, 1, 1, 1, 1e-5])  # ill-conditioned, as refined bases are
+    Q = polar_factor(A)
+    for a, q in zip(A, Q, strict=True):
+        np.testing.assert_allclose(q, scipy.linalg.polar(a)[0], atol=1e-10)
+        np.testing.assert_allclose(q @ q.T, np.eye(6), atol=1e-12)
+        # no orthogonal matrix is nearer: random rotations of q are farther
+        for _ in range(5):
+            R = scipy.linalg.expm(0.1 * (lambda m: m - m.T)(rng.normal(size=(6, 6))))
+            assert np.linalg.norm(a - q @ R) > np.linalg.norm(a - q)
+    W = polar_factor(rng.normal(size=(2, 3, 5)))
+    np.testing.assert_allclose(W @ np.swapaxes(W, 1, 2), np.broadcast_to(np.eye(3), (2, 3, 3)),
+                               atol=1e-12)
+
+
+def test_refined_bases_are_orthogonal_and_transfer_functions(planted):
+    """Step 4: the refined latent bases are orthogonal up to one common scale, and their
+    maps carry smooth functions close to the true maps' images.  (On these isometric
+    copies the bases before step 4 are already nearly orthogonal, condition 1.16, and
+    carry them a little better, 0.02-0.05; on real collections they are not, condition
+    1e3-1e4: benchmarks/README.md.)"""
+    B = planted["bases"]
+    ev = [np.asarray(b.evecs) for b in B]
+    pts = [farthest_point_sample(s.vertices, 300, seed=0) for s in planted["shapes"]]
+    res = consistent_zoomout([e[p] for e, p in zip(ev, pts, strict=True)], planted["Y"],
+                             planted["Yp"], _pairs(), k_end=K1, step=6)
+    c = np.linalg.norm(res.Y_pinv[0]) / np.sqrt(K1)
+    for a, y in zip(res.Y_pinv, res.Y, strict=True):
+        np.testing.assert_allclose(a.T @ a, c**2 * np.eye(K1), atol=1e-10)
+        np.testing.assert_allclose(y, a.T / c**2, atol=1e-8)
+    rng = np.random.default_rng(1)
+    errs = []
+    for i, j in [(0, 1), (2, 3), (4, 0), (1, 3)]:
+        # the true functional map i -> j at K1 and a smooth function (decaying spectrum)
+        T = planted["truth"][(j, i)]  # vertex of i for every vertex of j
+        Xt = ev[j][:, :K1].T @ (np.asarray(B[j].mass)[:, None] * ev[i][T, :K1])
+        f = rng.normal(size=K1) / (1.0 + np.arange(K1))
+        X = res.Y_pinv[j] @ res.Y[i]
+        errs.append(np.linalg.norm(X @ f - Xt @ f) / np.linalg.norm(Xt @ f))
+    # measured: relative errors 0.055-0.071
+    assert max(errs) < 0.12, errs

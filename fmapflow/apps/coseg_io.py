@@ -37,9 +37,10 @@ indicators of all shapes in the latent space, merges intrinsically identical clu
 Refined runs.  A network refined beyond the run's ``basis_size`` (Consistent ZoomOut) is
 co-segmented at ``basis_size``, through its coarse latent functions
 (:meth:`fmapflow.network.MapNetwork.coarse`, :func:`coseg_network`): its other latent
-functions live in high frequencies and partly on a few shapes only, and read through them
-the face indicators no longer cluster by part (COSEG chairs: accuracy 0.975 -> 0.28 with
-the upright matcher, 0.931 -> 0.381 with the rigid one; benchmarks/README.md).
+functions live in high frequencies, and read through them the face indicators of man-made
+shapes cluster less by part (COSEG chairs, upright matcher: accuracy 0.975 through the
+coarse functions, as the unrefined run, against 0.769 through all; benchmarks/README.md).
+``latent="all"`` (``fmapflow coseg --latent all``) reads them all.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """Small linear-algebra kernels shared by the solvers of (7), (8) and (12).
 
-Both work on stacked arrays: ``col_norms`` on the per-pair matrices of the data terms,
-``pcg`` on one matrix-shaped system or on a stack of independent ones.
+All work on stacked arrays: ``col_norms`` on the per-pair matrices of the data terms,
+``pcg`` on one matrix-shaped system or on a stack of independent ones, ``polar_factor`` on
+the latent bases of a refined network.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["col_norms", "pcg"]
+__all__ = ["col_norms", "pcg", "polar_factor"]
 
 
 def col_norms(R: np.ndarray) -> np.ndarray:
@@ -26,6 +27,24 @@ def col_norms(R: np.ndarray) -> np.ndarray:
         ``out[p, c] = ||R[p, :, c]||``, in the dtype of R.
     """
     return np.sqrt(np.einsum("pkm,pkm->pm", R, R))
+
+
+def polar_factor(A: np.ndarray) -> np.ndarray:
+    """The orthogonal polar factor of every matrix of a stack: ``U V^T`` for ``A = U S V^T``.
+
+    The nearest matrix with orthonormal columns (rows, for a wide matrix) in the Frobenius
+    norm (Higham 1986).  Its pseudo-inverse is its transpose.
+
+    Parameters
+    ----------
+    A : ndarray, shape (N, m, n)
+
+    Returns
+    -------
+    ndarray, shape (N, m, n)
+    """
+    U, _, Vt = np.linalg.svd(np.asarray(A, dtype=np.float64), full_matrices=False)
+    return U @ Vt
 
 
 def pcg(

@@ -210,14 +210,14 @@ class MapNetwork:
 
         A refined network (:mod:`fmapflow.network.refine`, Consistent ZoomOut) holds, besides
         the latent functions of (8) carried to the larger basis, latent functions that live
-        in its higher frequencies, and some of them only on a few shapes: their latent
-        bases ``A_i = Y_i^+`` are ill-conditioned (condition numbers in the thousands on
-        the COSEG chairs at K = 60, against 1.4 before the refinement), so ``Y_i`` amplifies
-        what it reads by as much.  The applications that read latent coordinates ``Y_i f``
-        of functions (co-segmentation (14)-(17)) want the coarse, shared latent functions
-        instead.  This keeps latent function l when at least ``min_energy`` of its squared
-        norm over all shapes lies in the first ``size`` coefficients, cuts the bases to
-        those coefficients (``A_i[:size, kept]``) and takes their pseudo-inverses.
+        in its higher frequencies (34 of 60 on the COSEG chairs at K = 60), some of them
+        nearly absent on part of the shapes.  Co-segmentation (14)-(17) clusters latent
+        coordinates ``Y_i f`` of face indicators; through those functions the faces of
+        man-made shapes no longer cluster by part (COSEG chairs, upright: accuracy 0.975
+        through the coarse functions, 0.769 through all; benchmarks/README.md).  This keeps
+        latent function l when at least ``min_energy`` of its squared norm over all shapes
+        lies in the first ``size`` coefficients, cuts the bases to those coefficients
+        (``A_i[:size, kept]``) and takes their pseudo-inverses.
 
         The refinement rotates its latent basis to the gauge of the network it refines
         (:func:`~fmapflow.network.refine.align_gauge`), so the kept functions are those of

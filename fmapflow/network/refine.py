@@ -21,6 +21,20 @@ step at size k of :func:`consistent_zoomout`:
    map disagrees with the synchronized one (``1 / (1 + (r_ij / median r)^2)``, reweighted
    once per step), so that a wrong point map does not pull its neighbours.
 
+4. **Orthogonal latent bases** (after the last step).  The M = k' eigenvectors of ``W``
+   include directions that nearly vanish on some shapes (high-frequency functions their
+   maps lose), so the ``A_i`` come out ill-conditioned (condition numbers 1e3-1e4 on
+   SHREC'07 and COSEG at K = 60), and ``X_ij = A_j A_i^+`` amplifies whatever a function
+   holds along them.  Every ``A_i`` is replaced by its orthogonal polar factor (the
+   nearest orthogonal matrix, :func:`~fmapflow.network.linalg.polar_factor`): the maps
+   become orthogonal, still exactly cycle-consistent (``Y_i^+ = Y_i^T``), their point maps
+   by latent embeddings are unchanged within a point, and functions transfer much better
+   (a geodesic bump carried by ``X_ij`` lands within 0.10 of the true image: SHREC'07
+   human .58 -> .73, armadillo .44 -> .83; COSEG part indicators .67 -> .81;
+   benchmarks/README.md).  Orthogonal maps are the isometric prior of the functional map
+   literature; for the larger K of a refined network the latent functions of (8), which
+   carry partiality, stay in :meth:`~fmapflow.network.MapNetwork.coarse`.
+
 Every step runs on a few hundred points per shape (``evecs`` are the eigenfunctions at
 those points only), so the cost is independent of the mesh resolution: per step one
 nearest-neighbour search per pair in M dimensions and one ``(N k') x (N k')``
@@ -39,6 +53,7 @@ import scipy.linalg
 from ..errors import InputError
 from ..log import get_logger
 from ..maps.zoomout import nearest_rows
+from .linalg import polar_factor
 
 __all__ = ["RefineResult", "consistent_zoomout", "latent_pointmap", "refine_members",
            "refine_sizes", "synchronize"]
@@ -218,6 +233,7 @@ def consistent_zoomout(
     conversion: str = "latent",
     reweight: bool = True,
     sizes: Sequence[int] | None = None,
+    orthogonal: bool = True,
 ) -> RefineResult:
     """Refine a consistent map network to ``k_end`` eigenfunctions per shape (see module).
 
@@ -242,6 +258,9 @@ def consistent_zoomout(
     sizes : sequence of int, optional
         The sizes of the steps, instead of :func:`refine_sizes` ``(K0, k_end, step)``
         (a size may repeat: another step at the same size).
+    orthogonal : bool
+        Replace the final latent bases by their orthogonal polar factors (step 4 of the
+        module docstring); False keeps the synchronization's bases (for comparison).
 
     Returns
     -------
@@ -280,7 +299,10 @@ def consistent_zoomout(
         residuals.append(float(np.sum(w * r) / np.sum(w)))
         log.debug("consistent zoomout: K=%d, disagreement %.3f", k, residuals[-1])
     if sizes:
-        # in the gauge of the network it refines (padded with zeros beyond K0)
+        if orthogonal:
+            Yp = polar_factor(Yp)  # step 4 (module docstring)
+        # in the gauge of the network it refines (padded with zeros beyond K0): a common
+        # rotation and scale, so the bases stay orthogonal up to that scale
         ref = np.zeros((N, k, Yp0.shape[2]))
         ref[:, : Yp0.shape[1]] = Yp0
         Yp = align_gauge(Yp.reshape(N * k, -1), ref.reshape(N * k, -1)).reshape(N, k, -1)
