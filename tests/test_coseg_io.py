@@ -95,6 +95,8 @@ def test_json_and_png(segmented):
     doc = json.loads((segmented / "coseg.json").read_text())
     for key in ("groups", "presence", "label_counts", "energies", "seconds"):
         assert key in doc
+    lat = doc["latent"]  # an unrefined run: the network as stored
+    assert lat["view"] == "coarse" and lat["basis_size"] == 20 and lat["latent_dim"] >= 1
     png = segmented / "coseg.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert png.stat().st_size > 10_000
@@ -172,6 +174,8 @@ def test_refined_run_is_cosegmented_through_its_coarse_latent_functions(run, tmp
 
     out = coseg_io.cosegment_run(store)
     assert out["inputs"][out["ids"][0]]["coeffs"].shape[1] == 20
+    assert out["latent"] == {"view": "coarse", "basis_size": 20,
+                             "latent_dim": net.latent_dim}
     coarse = accuracy(out)
     whole = accuracy(coseg_io.cosegment_run(store, latent="all"))
     assert coarse >= 0.65 and coarse >= whole + 0.1, (coarse, whole)

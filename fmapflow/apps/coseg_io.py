@@ -211,7 +211,8 @@ def cosegment_run(store, *, threshold: float = 0.9, smoothness: float = 1.0,
         segmented shapes only), ``inputs`` ({id: shape_coseg_inputs}), ``file_labels``
         ({id: int array, one per file face}), ``all_ids`` (every shape of the network),
         ``part_names`` ({part: name} from the collection's ground truth, see
-        :func:`truth_part_names`; ``{}`` without one) and ``seconds``.
+        :func:`truth_part_names`; ``{}`` without one), ``latent`` (the network read:
+        ``view``, ``basis_size``, ``latent_dim``) and ``seconds``.
     """
     if shapes is not None and (isinstance(shapes, bool) or int(shapes) < 1):
         raise InputError(f"shapes must be a positive integer, got {shapes!r}")
@@ -245,6 +246,7 @@ def cosegment_run(store, *, threshold: float = 0.9, smoothness: float = 1.0,
         "ids": ids, "all_ids": all_ids, "result": res,
         "inputs": {sid: inputs[sid] for sid in ids}, "file_labels": file_labels,
         "part_names": part_names,
+        "latent": {"view": latent, "basis_size": int(net.K), "latent_dim": int(net.latent_dim)},
         "seconds": {"open": t1 - t0, "inputs": t2 - t1, "cosegment": t3 - t2,
                     "names": time.perf_counter() - t3},
     }
@@ -285,7 +287,8 @@ def write_cosegmentation(store, *, out, threshold: float = 0.9, smoothness: floa
     ``part_names`` (only for a collection with a label table and ground-truth labels beside
     its shapes: ``{"k": name}``, :func:`truth_part_names`), ``presence`` (labels present
     on each segmented shape), ``label_counts`` (file faces per label), ``energies``,
-    ``clustering`` (silhouettes, merge effects), ``seconds``."""
+    ``clustering`` (silhouettes, merge effects), ``latent`` (the network read, see
+    :func:`cosegment_run`), ``seconds``."""
     run = cosegment_run(store, threshold=threshold, smoothness=smoothness, shapes=shapes,
                         backend=backend, method=method, latent=latent, **options)
     res, ids = run["result"], run["ids"]
@@ -302,7 +305,7 @@ def write_cosegmentation(store, *, out, threshold: float = 0.9, smoothness: floa
         counts[sid] = {str(int(a)): int(b) for a, b in zip(v, c, strict=True)}
     doc: dict[str, Any] = {
         "store": str(_store(store).path), "threshold": float(threshold),
-        "smoothness": float(smoothness), "method": method,
+        "smoothness": float(smoothness), "method": method, "latent": run["latent"],
         "options": {k: v for k, v in options.items() if isinstance(v, (int, float, str))},
         "n_shapes": len(run["all_ids"]),
         "segmented": ids,
