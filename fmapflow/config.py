@@ -196,9 +196,10 @@ def refinement_defaults(config: Config, manifold) -> tuple[int, str]:
     * ``refine_size``: the run matcher's :attr:`~fmapflow.maps.matcher.Matcher.refine_size`
       (60 for spectral, the matcher of near-isometric collections; off for rigid and
       upright).  Measured: +5 to +18 points within 0.10 on the SHREC'07 dev classes
-      (benchmarks/bench_shrec07_network.py), but on COSEG chairs (upright) the refined
-      network's co-segmentation fell from 0.97 to 0.31-0.43, and on generated chairs it
-      added nothing across groups.
+      (benchmarks/bench_shrec07_network.py), but on chairs it costs point-map accuracy:
+      COSEG label transfer 0.832 -> 0.805 (upright), generated chairs across groups 0.821
+      -> 0.802.  (Co-segmentation no longer objects since it reads a refined network's
+      coarse latent functions: COSEG upright 0.975 refined and unrefined.)
     * ``latent_rank``: ``"gap"`` when every shape is a single-component manifold mesh,
       else ``"cut"``.  Measured: the gap rule lifts the unrefined SHREC'07 network from
       0.58 to 0.68 and keeps COSEG's co-segmentation (0.975), while on generated chairs

@@ -242,3 +242,43 @@ def test_uniform_curvature_gives_the_area_measure(run, monkeypatch, tmp_path):
     assert len(net.shape_ids) == H.shape[0] == len(ids)
     # relative to the vertex quadrature of the area measure: the identity to round-off
     assert np.abs(H - np.eye(K)[None]).max() < 1e-8
+
+
+def test_refined_run_is_explored_through_its_coarse_latent_functions(run, tmp_path):
+    """A refined run's maps are orthogonal, so its area-based shape differences are the
+    identity; exploration reads the coarse latent functions at the basis size instead
+    (application_network), whose differences are those of an unrefined network."""
+    from fmapflow.workflow import connect, run_collection
+
+    store, ids = run
+    src = Path(RunStore(store).meta["shapes"]["paths"][0]).parent
+    refined = tmp_path / "refined.zarr"
+    with connect(workers=1, dashboard=None) as client:
+        run_collection(src, refined, client=client,
+                       config=Config(levels=1, basis_size=K, samples=40, refine_size=30,
+                                     refine_step=5, refine_points=150))
+    whole = open_store(refined).network
+    assert whole.K == 30
+    X = whole.map(ids[0], ids[1])
+    np.testing.assert_allclose(X.T @ X, np.eye(30), atol=1e-8)  # orthogonal: D_ij = I
+    net = E.application_network(refined)
+    assert net.K == K and E.application_network(refined, "all").K == 30
+    with pytest.raises(InputError, match="latent must be one of"):
+        E.application_network(refined, "fine")
+    reg = E.load_region(refined, ids[0], faces=list(range(40)))
+    assert reg.g.shape == (K,)
+    D = [np.linalg.norm(net.map(ids[0], s).T @ net.map(ids[0], s) - np.eye(K))
+         for s in ids[1:]]
+    assert min(D) > 0.05  # not the identity
+    out = E.retrieve(refined, ids[0], {"faces": list(range(40))}, top=None)
+    scores = [r["score"] for r in out["results"]]
+    assert len(scores) == len(ids) - 1 and max(scores) > 1.2 * min(scores) > 0.1
+    # through the whole refined network every area score is 0: nothing to rank
+    from fmapflow.apps.differences import roi_retrieval
+
+    g = np.zeros(30)
+    g[:K] = reg.g
+    flat = roi_retrieval(whole, None, ids[0], g, top=None)
+    assert np.max(np.abs(flat.scores)) < 1e-8
+    # the curvature measure is built for the same K
+    assert E.shape_measures(refined, measure="curvature").shape == (len(ids), K, K)

@@ -53,7 +53,6 @@ from typing import Any
 import numpy as np
 from matplotlib import colormaps
 
-from ..config import stored_refined
 from ..errors import InputError
 from ..evaluation.datasets import read_seg
 from ..log import get_logger
@@ -62,7 +61,7 @@ from ..workflow.store import jsonable
 from ..workflow.stored import StoredNetwork
 from . import render as R
 from .coseg import cosegment, face_adjacency
-from .explore import _store
+from .explore import _store, application_network
 from .part_names import TABLE_FILE, read_label_table, vote_part_names
 
 __all__ = ["GALLERY_SHAPES", "coseg_network", "shape_coseg_inputs", "cosegment_run",
@@ -71,19 +70,12 @@ __all__ = ["GALLERY_SHAPES", "coseg_network", "shape_coseg_inputs", "cosegment_r
 GALLERY_SHAPES = 12
 
 
-LATENT_CHOICES = ("coarse", "all")
-
-
 def coseg_network(st: StoredNetwork, latent: str = "coarse") -> MapNetwork:
     """The network a run is co-segmented with: the stored one, or for a refined run
-    (``latent="coarse"``) its coarse latent functions at the run's ``basis_size`` (module
-    docstring).  ``latent="all"``: the refined network as stored."""
-    if latent not in LATENT_CHOICES:
-        raise InputError(f"latent must be one of {LATENT_CHOICES}, got {latent!r}")
-    net = st.network
-    if latent == "coarse" and stored_refined(st.config):
-        net = net.coarse(int(st.config["basis_size"]))
-    return net
+    (``latent="coarse"``) its coarse latent functions at the run's ``basis_size``;
+    ``"all"``: the refined network as stored
+    (:func:`fmapflow.apps.explore.application_network`)."""
+    return application_network(st, latent)
 
 
 def shape_coseg_inputs(st: StoredNetwork, shape_id: str, *,

@@ -22,6 +22,15 @@ fraction of the area around each vertex that lies in the region (so a single fac
 third of each of its corners' area); a vertex region is 1 at the given vertices.  The vector
 is then scaled to unit norm (``normalize=True``), so scores of different queries and regions
 are comparable (rankings do not depend on the scale: every score is linear in g).
+
+Refined runs.  The applications read a network refined beyond the run's ``basis_size``
+(Consistent ZoomOut) through its coarse latent functions at ``basis_size``
+(:func:`application_network`, :meth:`fmapflow.network.MapNetwork.coarse`); regions and
+measures are projected on the first ``basis_size`` eigenfunctions to match.  The refined
+maps are orthogonal (:mod:`fmapflow.network.refine`, step 4), so the area-based shape
+difference ``X^T X`` of every pair is the identity there: nothing to explore.  Through the
+coarse functions the differences are those of an unrefined network (median
+``|D - I| / sqrt(K)`` 0.42-0.49 on SHREC'07 and COSEG, unrefined 0.42-0.46).
 """
 
 from __future__ import annotations
@@ -33,11 +42,13 @@ from typing import Any
 
 import numpy as np
 
+from ..config import stored_refined
 from ..errors import FmapflowError, InputError
 from ..evaluation.datasets import read_seg
 from ..geometry import mean_curvature
 from ..locations import is_url
 from ..log import get_logger
+from ..network import MapNetwork
 from ..workflow.store import RunStore
 from ..workflow.stored import StoredNetwork
 from .differences import classify, difference_descriptors, interpolate, roi_retrieval
@@ -45,6 +56,8 @@ from .part_names import resolve_part
 from .render import render_gallery, scatter_plot
 
 __all__ = [
+    "LATENT_CHOICES",
+    "application_network",
     "Region",
     "region_function",
     "load_region",
@@ -97,6 +110,27 @@ class Region:
         if self.part is not None:
             out["part"] = dict(self.part)
         return out
+
+
+LATENT_CHOICES = ("coarse", "all")
+
+
+def application_network(store, latent: str = "coarse") -> MapNetwork:
+    """The network the applications read: the stored one, or for a refined run
+    (``latent="coarse"``) its coarse latent functions at the run's ``basis_size``
+    (module docstring).  ``latent="all"``: the refined network as stored."""
+    if latent not in LATENT_CHOICES:
+        raise InputError(f"latent must be one of {LATENT_CHOICES}, got {latent!r}")
+    st = _store(store)
+    net = st.network
+    if latent == "coarse" and stored_refined(st.config):
+        net = net.coarse(int(st.config["basis_size"]))
+    return net
+
+
+def _application_size(st: StoredNetwork) -> int | None:
+    """Basis functions of :func:`application_network` (None: the whole stored basis)."""
+    return int(st.config["basis_size"]) if stored_refined(st.config) else None
 
 
 def _store(store) -> StoredNetwork:
@@ -258,7 +292,8 @@ def load_region(
     if kind == "vertices":
         area_fraction = float(fa[mask].sum() / max(fa.sum(), np.finfo(float).tiny))
 
-    Phi = basis.evecs
+    size = _application_size(st)  # a refined run: the basis of its coarse network
+    Phi = basis.evecs if size is None else basis.evecs[:, :size]
     w = np.sqrt(np.maximum(a, 0.0))
     g_raw, *_ = np.linalg.lstsq(Phi * w[:, None], w * u, rcond=1e-10)
     nrm = float(np.linalg.norm(g_raw))
@@ -324,7 +359,7 @@ def shape_measures(store, *, measure: str = "area", net=None) -> np.ndarray | No
         extended from its graph nodes (``basis_points``) G differs from I by up to ~10% at
         the top of the spectrum, and the whitening keeps ``w = 1`` exactly the area measure.
     net : MapNetwork, optional
-        The store's network (opened if not given).
+        The network the measures are for (default :func:`application_network`: its K).
 
     Returns
     -------
@@ -337,17 +372,18 @@ def shape_measures(store, *, measure: str = "area", net=None) -> np.ndarray | No
     if measure == "area":
         return None
     st = _store(store)
-    net = st.network if net is None else net
+    net = application_network(st) if net is None else net
     name = _measures_node(measure)
     kept = st.cached(name, "H")
-    if kept is not None and kept[1].get("shape_ids") == list(net.shape_ids):
+    if kept is not None and kept[1].get("shape_ids") == list(net.shape_ids) \
+            and kept[0]["H"].shape[1] == net.K:
         return kept[0]["H"]
     log = get_logger("apps.explore")
     N, K = net.n_shapes, net.K
     H = np.zeros((N, K, K))
     t0 = time.perf_counter()
     for n, sid in enumerate(net.shape_ids):
-        Phi = np.asarray(st.basis(sid).evecs, dtype=float)
+        Phi = np.asarray(st.basis(sid).evecs, dtype=float)[:, :K]
         shape = st.mesh(sid)
         V, F = np.asarray(shape.vertices, dtype=float), np.asarray(shape.faces)
         scale = 1.0 / np.sqrt(shape.area)
@@ -382,7 +418,8 @@ def transferred_faces(store, net, region: Region, target: str, *, threshold: flo
     st = _store(store)
     basis = st.basis(target)
     shape = st.mesh(target)
-    f = basis.evecs @ (net.map(region.shape_id, str(target)) @ region.g_raw)
+    X = net.map(region.shape_id, str(target))  # (K_t, K_s): the first K_t eigenfunctions
+    f = basis.evecs[:, : X.shape[0]] @ (X @ region.g_raw[: X.shape[1]])
     F = np.asarray(shape.faces)
     mask = f[F].mean(axis=1) > threshold if f.shape[0] == shape.n_vertices else None
     return np.asarray(shape.vertices), F, mask
@@ -413,7 +450,7 @@ def retrieve(store, query: str, region=None, *, top: int | None = 10,
     """
     t0 = time.perf_counter()
     st = _store(store)
-    net = st.network
+    net = application_network(st)
     H = shape_measures(st, measure=measure, net=net)
     t1 = time.perf_counter()
     reg = _as_region(st, query, region)
@@ -447,7 +484,7 @@ def interpolate_shapes(store, a: str, b: str, region=None, *, t: float = 0.5,
     """
     t0 = time.perf_counter()
     st = _store(store)
-    net = st.network
+    net = application_network(st)
     H = shape_measures(st, measure=measure, net=net)
     reg = _as_region(st, a, region)
     t1 = time.perf_counter()
@@ -526,7 +563,7 @@ def classify_shapes(store, *, landmarks=3, k: int = 3, seed: int = 0,
     """
     t0 = time.perf_counter()
     st = _store(store)
-    net = st.network
+    net = application_network(st)
     N = int(net.n_shapes)
     if isinstance(landmarks, bool):
         raise InputError(f"landmarks must be a count or a list of ids, got {landmarks!r}")
@@ -593,7 +630,7 @@ def _ranked_gallery(st, reg: Region, res, key: str, path, *, first_titles, supti
     """The gallery of the best :data:`GALLERY_RESULTS` shapes of a ranking, titled by
     rank, id and ``key``."""
     shown = res["results"][:GALLERY_RESULTS]
-    return _gallery_of(st, st.network, reg, [r["id"] for r in shown],
+    return _gallery_of(st, application_network(st), reg, [r["id"] for r in shown],
                        [f"{r['rank']}. {r['id']}  {r[key]:.3f}" for r in shown], path,
                        first_titles=first_titles, suptitle=suptitle)
 
