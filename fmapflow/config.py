@@ -219,6 +219,17 @@ def stored_network_size(config: dict) -> int:
     return max(int(config["basis_size"]), int(config.get("refine_size") or 0))
 
 
+def refined_orthogonal(config) -> bool:
+    """Whether a refined run's latent bases are made orthogonal: its matcher assumes
+    near-isometric shapes (:attr:`fmapflow.maps.matcher.Matcher.isometric`).  ``config``:
+    a :class:`Config` or a stored configuration (dict) whose matcher is resolved."""
+    name = config["matcher"] if isinstance(config, dict) else config.matcher
+    try:
+        return bool(get_matcher(name).isometric)
+    except InputError:  # "auto" before the probe resolved it
+        return False
+
+
 def stored_refined(config: dict) -> bool:
     """Whether a store's network was refined (:attr:`Config.refining`)."""
     return int(config.get("refine_size") or 0) > int(config["basis_size"])

@@ -245,9 +245,11 @@ def test_uniform_curvature_gives_the_area_measure(run, monkeypatch, tmp_path):
 
 
 def test_refined_run_is_explored_through_its_coarse_latent_functions(run, tmp_path):
-    """A refined run's maps are orthogonal, so its area-based shape differences are the
-    identity; exploration reads the coarse latent functions at the basis size instead
-    (application_network), whose differences are those of an unrefined network."""
+    """A refined run is explored through its coarse latent functions at the basis size
+    (application_network): regions and measures at K, differences that rank the shapes.
+    (With the spectral matcher the refined maps are orthogonal and their own area
+    differences the identity: nothing to rank; benchmarks/README.md.)"""
+    from fmapflow.apps.differences import roi_retrieval
     from fmapflow.workflow import connect, run_collection
 
     store, ids = run
@@ -257,10 +259,7 @@ def test_refined_run_is_explored_through_its_coarse_latent_functions(run, tmp_pa
         run_collection(src, refined, client=client,
                        config=Config(levels=1, basis_size=K, samples=40, refine_size=30,
                                      refine_step=5, refine_points=150))
-    whole = open_store(refined).network
-    assert whole.K == 30
-    X = whole.map(ids[0], ids[1])
-    np.testing.assert_allclose(X.T @ X, np.eye(30), atol=1e-8)  # orthogonal: D_ij = I
+    assert open_store(refined).network.K == 30
     net = E.application_network(refined)
     assert net.K == K and E.application_network(refined, "all").K == 30
     with pytest.raises(InputError, match="latent must be one of"):
@@ -273,12 +272,7 @@ def test_refined_run_is_explored_through_its_coarse_latent_functions(run, tmp_pa
     out = E.retrieve(refined, ids[0], {"faces": list(range(40))}, top=None)
     scores = [r["score"] for r in out["results"]]
     assert len(scores) == len(ids) - 1 and max(scores) > 1.2 * min(scores) > 0.1
-    # through the whole refined network every area score is 0: nothing to rank
-    from fmapflow.apps.differences import roi_retrieval
-
-    g = np.zeros(30)
-    g[:K] = reg.g
-    flat = roi_retrieval(whole, None, ids[0], g, top=None)
-    assert np.max(np.abs(flat.scores)) < 1e-8
+    assert np.allclose(sorted(scores), sorted(roi_retrieval(net, None, ids[0], reg.g,
+                                                            top=None).scores))
     # the curvature measure is built for the same K
     assert E.shape_measures(refined, measure="curvature").shape == (len(ids), K, K)

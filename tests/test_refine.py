@@ -233,3 +233,13 @@ def test_refined_bases_are_orthogonal_and_transfer_functions(planted):
         errs.append(np.linalg.norm(X @ f - Xt @ f) / np.linalg.norm(Xt @ f))
     # measured: relative errors 0.055-0.071
     assert max(errs) < 0.12, errs
+
+
+def test_orthogonal_maps_follow_the_matchers_isometry_assumption():
+    from fmapflow.config import Config, refined_orthogonal
+
+    assert refined_orthogonal(Config(matcher="spectral"))
+    assert refined_orthogonal({"matcher": "spectral"})
+    assert not refined_orthogonal(Config(matcher="rigid"))
+    assert not refined_orthogonal(Config(matcher="upright"))
+    assert not refined_orthogonal(Config(matcher="auto"))  # unresolved: no assumption

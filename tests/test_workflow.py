@@ -477,7 +477,7 @@ def test_upright_matcher_runs_two_levels(client, chairs, tmp_path):
 
 def test_refined_run_is_exactly_consistent_and_maps_well(client, chairs, finished, tmp_path):
     """Consistent refinement on (K 20 -> 30): every stored map is 30 x 30, the composed
-    network is cycle-consistent to round-off across groups (all Y_i orthogonal), and the
+    network is cycle-consistent to round-off across groups (all Y_i invertible), and the
     transfer of the refined run is about as good as the unrefined one's."""
     from fmapflow import open_store
     from fmapflow.synth.chairs import true_correspondence
@@ -495,9 +495,15 @@ def test_refined_run_is_exactly_consistent_and_maps_well(client, chairs, finishe
     assert g1["refine"]["sizes"] == [25, 30] and g1["solved_latent_dim"] > 0
     up = RunStore(store).marker("levels/2/0")["summary"]
     assert up["refine"]["representatives"] > 2 and up["latent_dim"] == 30
-    # orthogonal composed latent maps (refine step 4): Y_i^+ = Y_i^T, Y_i Y_i^T = I
-    assert np.allclose(net.Y_pinv, np.swapaxes(net.Y, 1, 2))
-    assert np.allclose(np.einsum("nlk,nmk->nlm", net.Y, net.Y), np.eye(30), atol=1e-10)
+    # orthogonal composed latent maps (refine step 4) for a near-isometric matcher only:
+    # Y_i^+ = Y_i^T, Y_i Y_i^T = I; else the exact pseudo-inverses
+    from fmapflow.config import refined_orthogonal
+
+    if refined_orthogonal(st.config):
+        assert np.allclose(net.Y_pinv, np.swapaxes(net.Y, 1, 2))
+        assert np.allclose(np.einsum("nlk,nmk->nlm", net.Y, net.Y), np.eye(30), atol=1e-10)
+    else:
+        assert np.allclose(net.Y_pinv, np.linalg.pinv(net.Y, rcond=1e-9), atol=1e-8)
     groups = RunStore(store).meta["hierarchy"]["levels"][0]
     ids = st.ids
     rng = np.random.default_rng(2)

@@ -38,8 +38,9 @@ Refined runs.  A network refined beyond the run's ``basis_size`` (Consistent Zoo
 co-segmented at ``basis_size``, through its coarse latent functions
 (:meth:`fmapflow.network.MapNetwork.coarse`, :func:`coseg_network`): its other latent
 functions live in high frequencies, and read through them the face indicators of man-made
-shapes cluster less by part (COSEG chairs, upright matcher: accuracy 0.975 through the
-coarse functions, as the unrefined run, against 0.769 through all; benchmarks/README.md).
+shapes cluster less by part (COSEG chairs refined, accuracy through the coarse functions /
+through all: upright 0.955 / 0.28, rigid 0.918 / 0.381, spectral 0.718 / 0.528; unrefined
+upright 0.975; benchmarks/README.md).
 ``latent="all"`` (``fmapflow coseg --latent all``) reads them all.
 """
 

@@ -26,10 +26,12 @@ are comparable (rankings do not depend on the scale: every score is linear in g)
 Refined runs.  The applications read a network refined beyond the run's ``basis_size``
 (Consistent ZoomOut) through its coarse latent functions at ``basis_size``
 (:func:`application_network`, :meth:`fmapflow.network.MapNetwork.coarse`); regions and
-measures are projected on the first ``basis_size`` eigenfunctions to match.  The refined
-maps are orthogonal (:mod:`fmapflow.network.refine`, step 4), so the area-based shape
-difference ``X^T X`` of every pair is the identity there: nothing to explore.  Through the
-coarse functions the differences are those of an unrefined network (median
+measures are projected on the first ``basis_size`` eigenfunctions to match.  With a
+matcher for near-isometric shapes (spectral) the refined maps are orthogonal
+(:mod:`fmapflow.network.refine`, step 4), so the area-based shape difference ``X^T X`` of
+every pair is the identity there: nothing to explore; with the others the refined bases
+are ill-conditioned (``|D - I| / sqrt(K)`` around 1e5-1e6 on SHREC'07 before step 4).
+Through the coarse functions the differences are those of an unrefined network (median
 ``|D - I| / sqrt(K)`` 0.42-0.49 on SHREC'07 and COSEG, unrefined 0.42-0.46).
 """
 

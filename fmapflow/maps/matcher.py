@@ -99,6 +99,13 @@ class Matcher(ABC):
         The consistent refinement's size in a run of this matcher when the configuration
         leaves it to the data (0: off): a matcher for near-isometric shapes (spectral)
         refines; the others do not (measured in ``Config.refine_size``).
+    isometric : bool
+        Whether the matcher assumes near-isometric shapes: a refined network of its runs
+        then gets orthogonal maps (:mod:`fmapflow.network.refine`, step 4).  Measured: on
+        SHREC'07 (spectral) function transfer .495 -> .692 within 0.10, point maps .715
+        -> .718; on 240 generated chairs (rigid, refined) the point maps fell from .847
+        -> .790 within a group and .804 -> .701 across, so the others keep the
+        synchronization's bases.
     stored_prefix : str or None
         Prefix of the per-shape arrays the workflow stores for the representatives of a
         level-1 group (None: nothing is stored; inter-latent tasks prepare again).
@@ -110,6 +117,7 @@ class Matcher(ABC):
     basis_size: ClassVar[int | None] = None
     round_trip: ClassVar[float | None] = None
     refine_size: ClassVar[int] = 0
+    isometric: ClassVar[bool] = False
     stored_prefix: ClassVar[str | None] = None
 
     @abstractmethod

@@ -33,6 +33,7 @@ class SpectralMatcher(Matcher):
     # SHREC'07: the network improves most with it (benchmarks/results/shrec07_network.json)
     round_trip = 0.05
     refine_size = 60
+    isometric = True  # refined networks get orthogonal maps (Matcher.isometric)
 
     def prepare(self, shape: Shape, samples: np.ndarray, *, basis: Basis | None = None,
                 seed: int = 0, **options) -> sm.SpectralShape:

@@ -213,8 +213,9 @@ class MapNetwork:
         in its higher frequencies (34 of 60 on the COSEG chairs at K = 60), some of them
         nearly absent on part of the shapes.  Co-segmentation (14)-(17) clusters latent
         coordinates ``Y_i f`` of face indicators; through those functions the faces of
-        man-made shapes no longer cluster by part (COSEG chairs, upright: accuracy 0.975
-        through the coarse functions, 0.769 through all; benchmarks/README.md).  This keeps
+        man-made shapes no longer cluster by part (COSEG chairs refined, accuracy through
+        the coarse functions / through all: upright 0.955 / 0.28, spectral 0.718 / 0.528;
+        benchmarks/README.md).  This keeps
         latent function l when at least ``min_energy`` of its squared norm over all shapes
         lies in the first ``size`` coefficients, cuts the bases to those coefficients
         (``A_i[:size, kept]``) and takes their pseudo-inverses.

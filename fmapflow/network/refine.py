@@ -32,8 +32,9 @@ step at size k of :func:`consistent_zoomout`:
    (a geodesic bump carried by ``X_ij`` lands within 0.10 of the true image: SHREC'07
    human .58 -> .73, armadillo .44 -> .83; COSEG part indicators .67 -> .81;
    benchmarks/README.md).  Orthogonal maps are the isometric prior of the functional map
-   literature; for the larger K of a refined network the latent functions of (8), which
-   carry partiality, stay in :meth:`~fmapflow.network.MapNetwork.coarse`.
+   literature: a run applies this step when its matcher assumes near-isometric shapes
+   (:attr:`fmapflow.maps.matcher.Matcher.isometric`, spectral).  On 240 generated chairs
+   (rigid) it cost the point maps 5.7 points within a group and 10 across.
 
 Every step runs on a few hundred points per shape (``evecs`` are the eigenfunctions at
 those points only), so the cost is independent of the mesh resolution: per step one

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import stored_network_size, stored_refined
+from ..config import refined_orthogonal, stored_network_size, stored_refined
 from ..network.linalg import polar_factor
 from .allocator import worker_task
 from .level1 import worker_name
@@ -83,16 +83,18 @@ def compose_batch(store_path: str, batch: int, shapes: list[int], *deps: Any) ->
     # Y_i^+ is the pseudo-inverse of the composed Y_i (as in (6)); the product of the
     # per-level pseudo-inverses is one only approximately, and the exact one makes the
     # composed network cycle-consistent.
-    # A refined network's composed Y_i are square and invertible but ill-conditioned across
-    # levels as within a group: they are made orthogonal, as the refinement leaves its
-    # groups (fmapflow.network.refine, step 4), Y_i^+ = Y_i^T.  The cut is for the
-    # rank-deficient Y of (8).
-    if stored_refined(store.run_config) and len(Y):
+    # A refined network's composed Y_i are square and invertible, and the exact
+    # pseudo-inverse must keep all of them; the cut is for the rank-deficient Y of (8).  A
+    # matcher for near-isometric shapes gets orthogonal Y_i across levels, as the
+    # refinement leaves its groups (fmapflow.network.refine, step 4): Y_i^+ = Y_i^T.
+    refined = stored_refined(store.run_config)
+    if refined and refined_orthogonal(store.run_config) and len(Y):
         used = np.any(Y != 0, axis=1)[:, None, :]  # (n, 1, K): zero padding stays zero
         Y = polar_factor(Y) * used
         Yp = np.swapaxes(Y, 1, 2).copy()
     else:
-        Yp = np.stack([np.linalg.pinv(y, rcond=PINV_RCOND) for y in Y]) if len(Y) else _
+        rcond = 1e-9 if refined else PINV_RCOND
+        Yp = np.stack([np.linalg.pinv(y, rcond=rcond) for y in Y]) if len(Y) else _
     order = np.argsort(ids, kind="stable")
     summary = {"batch": batch, "n": int(len(ids)), "latent_dim": int(Y.shape[1]),
                "seconds": time.perf_counter() - t0, "worker": worker_name()}

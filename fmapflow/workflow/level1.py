@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from distributed import get_worker
 
-from ..config import Config
+from ..config import Config, refined_orthogonal
 from ..errors import FmapflowError, InputError, ShapeError
 from ..geometry import compute_basis, load_shape, sample_vertices
 from ..geometry.descriptors import d2_descriptor
@@ -324,7 +324,8 @@ def refine_group(store: RunStore, m: _Members, Y: np.ndarray, Yp: np.ndarray, cf
           for s, b in zip(m.shapes, m.bases_net, strict=True)]
     d2 = store.root["shapes/d2"].oindex[np.asarray(m.kept)] if cfg.refine_knn else None
     pairs = _group_pairs(len(m.kept), d2, cfg.refine_knn)
-    res = consistent_zoomout(ev, Y, Yp, pairs, k_end=cfg.refine_size, step=cfg.refine_step)
+    res = consistent_zoomout(ev, Y, Yp, pairs, k_end=cfg.refine_size, step=cfg.refine_step,
+                             orthogonal=refined_orthogonal(cfg))
     return res.Y, res.Y_pinv, {"pairs": int(len(pairs)), "sizes": res.sizes,
                                "disagreement": res.residuals,
                                "seconds": time.perf_counter() - t0}
