@@ -375,3 +375,24 @@ def test_round_trip_error(asym_pair, asym_spectral):
     assert rt.shape == (60,) and np.mean(rt < 0.05) > 0.9
     with pytest.raises(ValueError, match="directions"):
         sm.round_trip_error(fwd, fwd, sa, sb, samples)
+
+
+def test_singular_normal_equations_give_the_minimum_norm_fit():
+    """Few descriptors and equal eigenvalues leave entries of P free (the normal equations
+    are singular, as on a polygon soup's kNN basis): the fit sets them to zero, the
+    pseudo-inverse (minimum-norm) solution, instead of failing in Cholesky."""
+    from fmapflow.maps.spectral_fit import _solve_psd, fit_fmap
+
+    rng = np.random.default_rng(4)
+    G = rng.normal(size=(12, 5))
+    H = G @ G.T  # PSD of rank 5
+    b = H @ rng.normal(size=12)  # in its range
+    np.testing.assert_allclose(_solve_psd(H, b), np.linalg.pinv(H) @ b, rtol=1e-5, atol=1e-6)
+    k = 6
+    A, B = rng.normal(size=(k, 2)), rng.normal(size=(k, 2))  # 2 descriptors for 36 entries
+    ev = np.ones(k)  # equal eigenvalues: no Laplacian penalty anywhere
+    ops = np.zeros((1, k, k))
+    for kw in ({}, {"ops_src": ops, "ops_dst": ops}):
+        P = fit_fmap(A, B, ev, ev, **kw)
+        assert np.all(np.isfinite(P))
+        np.testing.assert_allclose(P @ B, A, atol=1e-6)  # the descriptors are met exactly

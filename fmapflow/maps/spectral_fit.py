@@ -72,7 +72,8 @@ def fit_fmap(
     (+1 orientation-preserving, -1 reversing).  Every term is normalized, so the weights
     are relative and shape-independent.  Without the orientation term the rows of P
     decouple into k independent ``k x k`` systems; with it the normal equations form one
-    ``k^2 x k^2`` positive definite system (``k = 20``: 400 unknowns, a millisecond or two).
+    ``k^2 x k^2`` positive semi-definite system (``k = 20``: 400 unknowns, a millisecond or
+    two; entries that no term pins down are set to zero, :func:`_solve_psd`).
 
     The orientation term is homogeneous in P, so a large weight also *shrinks* the blocks
     the descriptors do not pin down (on a symmetric shape: the antisymmetric
@@ -105,7 +106,7 @@ def fit_fmap(
     if not use_orient:
         P = np.empty((k, k))
         for i in range(k):
-            P[i] = scipy.linalg.solve(BB + np.diag(lap[i]), rhs[i], assume_a="pos")
+            P[i] = _solve_psd(BB + np.diag(lap[i]), rhs[i])
         return P
     Os = np.asarray(ops_src, dtype=np.float64)[:, :k, :k]
     Od = np.asarray(ops_dst, dtype=np.float64)[:, :k, :k]
@@ -141,8 +142,23 @@ def _fit_oriented(BB, rhs, lap, Os, Od, cross, w_orient, orient_sign):
         H4[i, :, i, :] += right
         H4[:, i, :, i] += left
     H[np.diag_indices_from(H)] += lap.ravel()
-    cf = scipy.linalg.cho_factor(H, check_finite=False)
-    return scipy.linalg.cho_solve(cf, rhs.ravel(), check_finite=False).reshape(k, k)
+    return _solve_psd(H, rhs.ravel()).reshape(k, k)
+
+
+def _solve_psd(H: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``H^-1 b`` for a positive semi-definite H (normal equations).
+
+    H is singular when the terms leave some entries of P free: few descriptors, and
+    equal eigenvalues, which the Laplacian term does not penalize (a polygon soup's
+    kNN basis has several near-zero ones).  Cholesky first; if it fails, a ridge of 1e-9
+    times the mean diagonal sets the free entries to zero (the minimum-norm choice) and
+    leaves the others as they are."""
+    try:
+        return scipy.linalg.cho_solve(scipy.linalg.cho_factor(H, check_finite=False), b,
+                                      check_finite=False)
+    except np.linalg.LinAlgError:
+        ridge = 1e-9 * max(float(np.trace(H)) / max(len(H), 1), 1e-300)
+        return scipy.linalg.solve(H + ridge * np.eye(len(H)), b, assume_a="sym")
 
 
 def _polar(M: np.ndarray) -> np.ndarray:
