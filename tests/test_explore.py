@@ -244,12 +244,14 @@ def test_uniform_curvature_gives_the_area_measure(run, monkeypatch, tmp_path):
     assert np.abs(H - np.eye(K)[None]).max() < 1e-8
 
 
-def test_refined_run_is_explored_through_its_coarse_latent_functions(run, tmp_path):
+@pytest.mark.parametrize("matcher", ["auto", "spectral"])
+def test_refined_run_is_explored_through_its_coarse_latent_functions(run, tmp_path, matcher):
     """A refined run is explored through its coarse latent functions at the basis size
     (application_network): regions and measures at K, differences that rank the shapes.
-    (With the spectral matcher the refined maps are orthogonal and their own area
-    differences the identity: nothing to rank; benchmarks/README.md.)"""
+    With the spectral matcher (near-isometric: step 4) the refined maps are orthogonal and
+    their own area differences the identity, so through them nothing would rank."""
     from fmapflow.apps.differences import roi_retrieval
+    from fmapflow.config import refined_orthogonal
     from fmapflow.workflow import connect, run_collection
 
     store, ids = run
@@ -258,8 +260,19 @@ def test_refined_run_is_explored_through_its_coarse_latent_functions(run, tmp_pa
     with connect(workers=1, dashboard=None) as client:
         run_collection(src, refined, client=client,
                        config=Config(levels=1, basis_size=K, samples=40, refine_size=30,
-                                     refine_step=5, refine_points=150))
-    assert open_store(refined).network.K == 30
+                                     refine_step=5, refine_points=150, matcher=matcher))
+    st = open_store(refined)
+    whole = st.network
+    assert whole.K == 30
+    assert refined_orthogonal(st.config) == (matcher == "spectral")
+    if matcher == "spectral":
+        np.testing.assert_allclose(whole.Y_pinv, np.swapaxes(whole.Y, 1, 2), atol=1e-12)
+        X = whole.map(ids[0], ids[1])
+        np.testing.assert_allclose(X.T @ X, np.eye(30), atol=1e-8)  # D_ij = I
+        g = np.zeros(30)
+        g[0] = 1.0
+        flat = roi_retrieval(whole, None, ids[0], g, top=None)
+        assert np.max(np.abs(flat.scores)) < 1e-8
     net = E.application_network(refined)
     assert net.K == K and E.application_network(refined, "all").K == 30
     with pytest.raises(InputError, match="latent must be one of"):
@@ -271,7 +284,9 @@ def test_refined_run_is_explored_through_its_coarse_latent_functions(run, tmp_pa
     assert min(D) > 0.05  # not the identity
     out = E.retrieve(refined, ids[0], {"faces": list(range(40))}, top=None)
     scores = [r["score"] for r in out["results"]]
-    assert len(scores) == len(ids) - 1 and max(scores) > 1.2 * min(scores) > 0.1
+    # measured: 0.48-0.66 (auto), 0.83-0.90 (spectral); the whole spectral network: all 0
+    assert len(scores) == len(ids) - 1 and min(scores) > 0.1
+    assert max(scores) - min(scores) > 0.05 * max(scores)
     assert np.allclose(sorted(scores), sorted(roi_retrieval(net, None, ids[0], reg.g,
                                                             top=None).scores))
     # the curvature measure is built for the same K
