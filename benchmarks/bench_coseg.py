@@ -59,6 +59,7 @@ sys.path.insert(0, str(REPO))
 
 from fmapflow.apps.coseg import cosegment  # noqa: E402
 from fmapflow.apps.coseg_io import coseg_network, shape_coseg_inputs  # noqa: E402
+from fmapflow.apps.explore import LATENT_CHOICES  # noqa: E402
 from fmapflow.evaluation.datasets import read_seg  # noqa: E402
 from fmapflow.evaluation.metrics import coseg_accuracy, coseg_label_matching  # noqa: E402
 from fmapflow.maps.registry import matcher_names  # noqa: E402
@@ -360,7 +361,7 @@ def main(argv=None) -> int:
     p.add_argument("--merge-on", choices=["mrf", "nearest"], default="mrf",
                    help="statistics of instance merging: MRF segments or nearest prototypes")
     p.add_argument("--heat", type=float, default=8.0)
-    p.add_argument("--latent", choices=["coarse", "all"], default="coarse",
+    p.add_argument("--latent", choices=list(LATENT_CHOICES), default="coarse",
                    help="a refined network's latent functions read (fmapflow coseg --latent)")
     p.add_argument("--min-silhouette", type=float, default=None,
                    help="the one-part floor of the refined method (default: cosegment's)")

@@ -199,7 +199,7 @@ def refinement_defaults(config: Config, manifold) -> tuple[int, str]:
       (benchmarks/bench_shrec07_network.py), but on chairs it costs point-map accuracy:
       COSEG label transfer 0.832 -> 0.805 (upright), generated chairs across groups 0.821
       -> 0.802.  (Co-segmentation no longer objects since it reads a refined network's
-      coarse latent functions: COSEG upright 0.975 refined and unrefined.)
+      coarse latent functions: COSEG upright 0.955 refined, 0.975 unrefined.)
     * ``latent_rank``: ``"gap"`` when every shape is a single-component manifold mesh,
       else ``"cut"``.  Measured: the gap rule lifts the unrefined SHREC'07 network from
       0.58 to 0.68 and keeps COSEG's co-segmentation (0.975), while on generated chairs

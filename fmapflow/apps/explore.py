@@ -124,10 +124,8 @@ def application_network(store, latent: str = "coarse") -> MapNetwork:
     if latent not in LATENT_CHOICES:
         raise InputError(f"latent must be one of {LATENT_CHOICES}, got {latent!r}")
     st = _store(store)
-    net = st.network
-    if latent == "coarse" and stored_refined(st.config):
-        net = net.coarse(int(st.config["basis_size"]))
-    return net
+    size = _application_size(st) if latent == "coarse" else None
+    return st.network if size is None else st.network.coarse(size)
 
 
 def _application_size(st: StoredNetwork) -> int | None:

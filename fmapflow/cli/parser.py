@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from .. import __version__
+from ..apps.explore import LATENT_CHOICES
 from ..config import GROUPINGS, INITIAL_MAPS, LATENT_GRAPHS, LATENT_RANKS
 from ..log import get_logger
 from ..maps.registry import MATCHERS
@@ -454,7 +455,7 @@ def _add_coseg(sub) -> None:
                    "them (refined only)")
     c.add_argument("--heat", type=float, default=8.0,
                    help="heat-kernel smoothing of the face indicators (default 8)")
-    c.add_argument("--latent", choices=["coarse", "all"], default="coarse",
+    c.add_argument("--latent", choices=list(LATENT_CHOICES), default="coarse",
                    help="a refined run (--refine-size) is read through the latent functions "
                    "of its basis size (coarse, default: robust on man-made shapes) or all "
                    "of the refined network's (all: more parts on organic shapes)")
