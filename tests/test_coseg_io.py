@@ -139,12 +139,13 @@ def test_number_of_parts_can_be_forced_or_floored(run, tmp_path):
     assert all(set(c) <= {"0", "-1"} for c in doc["label_counts"].values())
 
 
-def test_refined_run_is_cosegmented_through_its_coarse_latent_functions(run, tmp_path):
-    """A refined run (K 20 -> 30) is co-segmented at its basis size through the latent
-    functions of (8) (MapNetwork.coarse): its labels beat those read through the whole
-    refined network, whose high-frequency latent functions scatter the parts.  Measured
-    here: 0.61 against 0.46 (unrefined run 0.77); COSEG chairs (upright) 0.955 / 0.28
-    (benchmarks/README.md).  ``latent="all"`` reads the whole refined network."""
+def test_refined_run_is_cosegmented_at_its_basis_size(run, tmp_path):
+    """A refined single-level run (K 20 -> 30) is co-segmented at its basis size through
+    the group's own solution of (7)-(8), kept beside the refined network
+    (StoredNetwork.basis_network): its labels beat those read through the whole refined
+    network, whose high-frequency latent functions scatter the parts.  Measured here: 0.77
+    against 0.46 (through the refined network's coarse latent functions, before: 0.61).
+    ``latent="all"`` reads the whole refined network."""
     from fmapflow.apps import coseg_io
     from fmapflow.evaluation.metrics import coseg_accuracy
     from fmapflow.workflow import connect, run_collection
@@ -159,7 +160,21 @@ def test_refined_run_is_cosegmented_through_its_coarse_latent_functions(run, tmp
     st = open_store(store)
     assert st.network.K == 30
     net = coseg_io.coseg_network(st)
-    assert net.K == 20 and 1 <= net.latent_dim <= 20
+    # a single-level run: the group's own solution of (7)-(8), kept beside the refined one
+    solved = RunStore(store).read("levels/1/0", "members", "Y_solved", "Y_pinv_solved")
+    assert net.K == 20 and net.latent_dim == solved["Y_solved"].shape[1]
+    assert list(net.shape_ids) == list(st.network.shape_ids)
+    pos = {st.ids[int(k)]: p for p, k in enumerate(solved["members"])}
+    for s in st.network.shape_ids:
+        np.testing.assert_array_equal(net.Y[net.index(s)], solved["Y_solved"][pos[s]])
+    # functions travel by it too (no orthogonal bases here: the matcher is not spectral)
+    from fmapflow.config import refined_orthogonal
+
+    assert not refined_orthogonal(st.config)
+    a, b = st.network.shape_ids[:2]
+    X = st.functional_map(a, b)
+    assert X.shape == (30, 30) and not X[20:].any() and not X[:, 20:].any()
+    np.testing.assert_array_equal(X[:20, :20], net.map(a, b))
 
     def accuracy(out):
         truth, areas, pred = [], [], []
@@ -178,7 +193,7 @@ def test_refined_run_is_cosegmented_through_its_coarse_latent_functions(run, tmp
                              "latent_dim": net.latent_dim}
     coarse = accuracy(out)
     whole = accuracy(coseg_io.cosegment_run(store, latent="all"))
-    assert coarse >= 0.55 and coarse >= whole + 0.08, (coarse, whole)
+    assert coarse >= 0.7 and coarse >= whole + 0.15, (coarse, whole)
     assert coseg_io.coseg_network(st, "all").K == 30
     with pytest.raises(InputError, match="latent must be one of"):
         coseg_io.coseg_network(st, "fine")

@@ -245,9 +245,10 @@ def test_uniform_curvature_gives_the_area_measure(run, monkeypatch, tmp_path):
 
 
 @pytest.mark.parametrize("matcher", ["auto", "spectral"])
-def test_refined_run_is_explored_through_its_coarse_latent_functions(run, tmp_path, matcher):
-    """A refined run is explored through its coarse latent functions at the basis size
-    (application_network): regions and measures at K, differences that rank the shapes.
+def test_refined_run_is_explored_at_its_basis_size(run, tmp_path, matcher):
+    """A refined run is explored at the basis size (application_network: a single-level
+    run's solution before the refinement): regions and measures at K, differences that
+    rank the shapes.
     With the spectral matcher (near-isometric: step 4) the refined maps are orthogonal and
     their own area differences the identity, so through them nothing would rank."""
     from fmapflow.apps.differences import roi_retrieval

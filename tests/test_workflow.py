@@ -531,3 +531,18 @@ def test_refined_run_is_exactly_consistent_and_maps_well(client, chairs, finishe
         return float(np.median(np.concatenate(errs)))
 
     assert median_error(store) < 1.5 * median_error(finished[0]) + 0.01
+
+    if not refined_orthogonal(st.config):
+        # functions travel through the coarse latent functions (StoredNetwork.functional_map),
+        # in the leading basis_size block of a (K, K) map.  Those maps are bounded as maps
+        # between unit-area shapes are; the refined ones amplify some functions (spectral
+        # norms 8.8 median, 137 at most here; 525 / 36577 on COSEG's chairs at K = 60)
+        kb = int(st.config["basis_size"])
+        coarse = net.coarse(kb)
+        for a in groups[0]:
+            for b in groups[1]:
+                sa, sb = ids[a], ids[b]
+                X = st.functional_map(sa, sb)
+                assert X.shape == (30, 30) and not X[kb:].any() and not X[:, kb:].any()
+                np.testing.assert_allclose(X[:kb, :kb], coarse.map(sa, sb), atol=1e-12)
+                assert np.linalg.norm(X, 2) < 4.0

@@ -35,12 +35,14 @@ indicators of all shapes in the latent space, merges intrinsically identical clu
 ``"subspaces"`` is the paper's 5.1 as written (labels = the groups of (14)).
 
 Refined runs.  A network refined beyond the run's ``basis_size`` (Consistent ZoomOut) is
-co-segmented at ``basis_size``, through its coarse latent functions
-(:meth:`fmapflow.network.MapNetwork.coarse`, :func:`coseg_network`): its other latent
-functions live in high frequencies, and read through them the face indicators of man-made
-shapes cluster less by part (COSEG chairs refined, accuracy through the coarse functions /
-through all: upright 0.955 / 0.28, rigid 0.918 / 0.381, spectral 0.718 / 0.528; unrefined
-upright 0.975; benchmarks/README.md).
+co-segmented at ``basis_size`` (:func:`coseg_network`,
+:attr:`fmapflow.workflow.stored.StoredNetwork.basis_network`): a single-level run through
+its own solution before the refinement, a deeper one through the refined network's
+coarse latent functions (:meth:`fmapflow.network.MapNetwork.coarse`).  The refined
+network's other latent functions live in high frequencies, and read through them the face
+indicators of man-made shapes cluster less by part (COSEG chairs refined, accuracy through
+the coarse functions / through all: upright 0.955 / 0.28, rigid 0.918 / 0.381, spectral
+0.718 / 0.528; unrefined upright 0.975; benchmarks/README.md).
 ``latent="all"`` (``fmapflow coseg --latent all``) reads them all.
 """
 
@@ -73,8 +75,8 @@ GALLERY_SHAPES = 12
 
 def coseg_network(st: StoredNetwork, latent: str = "coarse") -> MapNetwork:
     """The network a run is co-segmented with: the stored one, or for a refined run
-    (``latent="coarse"``) its coarse latent functions at the run's ``basis_size``;
-    ``"all"``: the refined network as stored
+    (``latent="coarse"``) the network at the run's ``basis_size``; ``"all"``: the refined
+    network as stored
     (:func:`fmapflow.apps.explore.application_network`)."""
     return application_network(st, latent)
 

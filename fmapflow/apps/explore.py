@@ -24,9 +24,10 @@ is then scaled to unit norm (``normalize=True``), so scores of different queries
 are comparable (rankings do not depend on the scale: every score is linear in g).
 
 Refined runs.  The applications read a network refined beyond the run's ``basis_size``
-(Consistent ZoomOut) through its coarse latent functions at ``basis_size``
-(:func:`application_network`, :meth:`fmapflow.network.MapNetwork.coarse`); regions and
-measures are projected on the first ``basis_size`` eigenfunctions to match.  With a
+(Consistent ZoomOut) at ``basis_size`` (:func:`application_network`): a single-level run
+through its own solution before the refinement, a deeper one through the refined
+network's coarse latent functions (:meth:`fmapflow.network.MapNetwork.coarse`); regions
+and measures are projected on the first ``basis_size`` eigenfunctions to match.  With a
 matcher for near-isometric shapes (spectral) the refined maps are orthogonal
 (:mod:`fmapflow.network.refine`, step 4), so the area-based shape difference ``X^T X`` of
 every pair is the identity there: nothing to explore; with the others the refined bases
@@ -119,13 +120,14 @@ LATENT_CHOICES = ("coarse", "all")
 
 def application_network(store, latent: str = "coarse") -> MapNetwork:
     """The network the applications read: the stored one, or for a refined run
-    (``latent="coarse"``) its coarse latent functions at the run's ``basis_size``
-    (module docstring).  ``latent="all"``: the refined network as stored."""
+    (``latent="coarse"``) the network at the run's ``basis_size``
+    (:attr:`~fmapflow.workflow.stored.StoredNetwork.basis_network`: a single-level run's
+    own solution before the refinement, else the coarse latent functions; module
+    docstring).  ``latent="all"``: the refined network as stored."""
     if latent not in LATENT_CHOICES:
         raise InputError(f"latent must be one of {LATENT_CHOICES}, got {latent!r}")
     st = _store(store)
-    size = _application_size(st) if latent == "coarse" else None
-    return st.network if size is None else st.network.coarse(size)
+    return st.basis_network if latent == "coarse" else st.network
 
 
 def _application_size(st: StoredNetwork) -> int | None:

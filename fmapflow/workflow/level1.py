@@ -423,6 +423,7 @@ def solve_shape_group(
     if n == 0:
         raise FmapflowError(f"group {group}: every shape failed: {m.failed}")
     match_data = None
+    solved: dict[str, np.ndarray] = {}
     if n == 1:
         Y = np.eye(cfg.network_size)[None]
         Yp = np.eye(cfg.network_size)[None]
@@ -442,6 +443,10 @@ def solve_shape_group(
             "solved_latent_dim": int(Y.shape[1]),
         })
         if cfg.refining:
+            if not refined_orthogonal(cfg):
+                # kept beside the refined network, whose bases are ill-conditioned: the
+                # applications read it (StoredNetwork.basis_network)
+                solved = {"Y_solved": Y, "Y_pinv_solved": Yp}
             Y, Yp, stats["refine"] = refine_group(store, m, Y, Yp, cfg)
     reps = choose(n, reps_count(cfg), [cfg.seed, 1, group])
     summary = {
@@ -451,7 +456,7 @@ def solve_shape_group(
     }
     store.write_node(
         node, LEVEL1,
-        {**_basis_arrays(m), "Y": Y, "Y_pinv": Yp,
+        {**_basis_arrays(m), "Y": Y, "Y_pinv": Yp, **solved,
          **_representative_arrays(m, reps, match_data, cfg, matcher)},
         {"summary": summary},
     )

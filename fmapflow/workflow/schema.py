@@ -123,12 +123,17 @@ LEVEL1 = NodeSpec("level-1 group", (
     ArraySpec("vertex_ids", ("vertex",), "int64", "file vertex id of every evecs row"),
     ArraySpec("Y", ("member", "latent", "eigen"), "float64", "latent maps Y_{i,g} (8)"),
     ArraySpec("Y_pinv", ("member", "eigen", "latent"), "float64", "their pseudo-inverses"),
+    ArraySpec("Y_solved", ("member", "solved_latent", "basis_eigen"), "float64",
+              "latent maps (8) before a refinement without orthogonal bases, at "
+              "basis_size"),
+    ArraySpec("Y_pinv_solved", ("member", "basis_eigen", "solved_latent"), "float64",
+              "their pseudo-inverses"),
     ArraySpec("reps", ("rep",), "int64", "member positions sampled by (12)"),
     ArraySpec("rep_vertices", ("rep_vertex", "xyz"), "float64", "their cleaned meshes"),
     ArraySpec("rep_faces", ("rep_face", "corner"), "int64", "their faces"),
     ArraySpec("rep_offsets", ("rep_bound", "vertex_face"), "int64",
               "vertex and face offsets of each representative"),
-), prefix="rep_", optional=("mass",))
+), prefix="rep_", optional=("mass", "Y_solved", "Y_pinv_solved"))
 
 INIT = NodeSpec("inter-latent maps", (
     ArraySpec("edges", ("edge", "end"), "int64", "member positions (k, l) of each map"),

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import stored_network_size, stored_refined
+from ..config import refined_orthogonal, stored_network_size, stored_refined
 from ..errors import FmapflowError, InputError
 from ..geometry import Shape, load_shape
 from ..geometry.mesh import read_trimesh
@@ -324,8 +324,65 @@ class StoredNetwork:
 
     # -- maps -----------------------------------------------------------------------------
     def functional_map(self, source: str, target: str) -> np.ndarray:
-        """``X_st = Y_t^+ Y_s`` (K, K): source coefficients -> target coefficients."""
-        return self.network.map(str(source), str(target))
+        """``X_st = Y_t^+ Y_s`` (K, K): source coefficients -> target coefficients.
+
+        A refined run whose latent bases were not made orthogonal (rigid and upright
+        matchers, :func:`fmapflow.config.refined_orthogonal`) carries functions through
+        :attr:`basis_network`: its refined bases are ill-conditioned (condition numbers
+        in the thousands), and functions carried by their maps come out wrong (COSEG
+        chairs, rigid: part labels transferred 0.676 through the refined maps, 0.781
+        through the coarse latent functions, 0.771 unrefined).  The returned map is then
+        that network's in its leading ``basis_size`` block, zero elsewhere, so that its
+        shape stays (K, K).
+        """
+        source, target = str(source), str(target)
+        cfg = self.config
+        if not stored_refined(cfg) or refined_orthogonal(cfg):
+            return self.network.map(source, target)
+        Xc = self.basis_network.map(source, target)
+        i, j = self.network.index(source), self.network.index(target)
+        X = np.zeros((int(self.network.basis_sizes[j]), int(self.network.basis_sizes[i])))
+        X[: Xc.shape[0], : Xc.shape[1]] = Xc
+        return X
+
+    @cached_property
+    def basis_network(self) -> MapNetwork:
+        """The network at the run's ``basis_size``, which co-segmentation, exploration and
+        (for refined runs without orthogonal bases) function transfer read.
+
+        * An unrefined run: :attr:`network`.
+        * A refined single-level run whose refined bases are not orthogonal (rigid,
+          upright: :func:`fmapflow.config.refined_orthogonal`): the group's own solution of
+          (7)-(8) before the refinement (stored beside it, ``Y_solved``), with the same
+          shapes in the same order as :attr:`network`.
+        * Any other refined run (or a store written before ``Y_solved``): the refined
+          network's coarse latent functions (:meth:`MapNetwork.coarse`).
+
+        Measured, co-segmentation (``bench_coseg.py``) through the solution before the
+        refinement / the coarse latent functions: 24 generated chairs (rigid) 0.801 /
+        0.681, COSEG chairs (rigid, harmonized) 0.931 / 0.918; but with orthogonal bases
+        (spectral) 0.698 / 0.718 on COSEG and a Rand index of 0.731 / 0.771 on SHREC'07
+        humans, hence the rule.
+        """
+        cfg, net = self.config, self.network
+        if not stored_refined(cfg):
+            return net
+        size = int(cfg["basis_size"])
+        d = None
+        if len(self.meta["hierarchy"]["levels"]) == 1 and not refined_orthogonal(cfg):
+            try:
+                d = self.store.read(level_path(1, 0), "members", "Y_solved", "Y_pinv_solved")
+            except InputError:  # written before Y_solved was kept
+                d = None
+        if d is not None:
+            ids = self.ids
+            pos = {ids[int(k)]: p for p, k in enumerate(d["members"])}
+            order = [pos[s] for s in net.shape_ids]
+            return MapNetwork(Y=d["Y_solved"][order], Y_pinv=d["Y_pinv_solved"][order],
+                              basis_sizes=np.full(len(order), size),
+                              shape_ids=list(net.shape_ids),
+                              meta={**net.meta, "solved": size})
+        return net.coarse(size)
 
     def _rows(self, shape_id: str, vertices) -> np.ndarray:
         src_ids = self.vertex_ids(shape_id)
