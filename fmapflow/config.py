@@ -102,8 +102,8 @@ class Config:
         network of every group grows from K = ``basis_size`` to this many eigenfunctions
         per shape, and the upper levels re-synchronize the groups' representatives at this
         size.  ``<= basis_size`` turns it off (the paper's network at K).  None: from the
-        run's matcher (:func:`refinement_defaults`: 60 for spectral, off for rigid and
-        upright).  Stored resolved.
+        run's matcher and depth (:func:`refinement_defaults`: 60 for spectral; 60 for
+        rigid in a single-level run, off above; off for upright).  Stored resolved.
     refine_step : int
         Eigenfunctions added per refinement step.
     refine_points : int
@@ -194,20 +194,37 @@ def refinement_defaults(config: Config, manifold) -> tuple[int, str]:
     them to the data (None):
 
     * ``refine_size``: the run matcher's :attr:`~fmapflow.maps.matcher.Matcher.refine_size`
-      (60 for spectral, the matcher of near-isometric collections; off for rigid and
-      upright).  Measured: +5 to +18 points within 0.10 on the SHREC'07 dev classes
-      (benchmarks/bench_shrec07_network.py), but on chairs it costs point-map accuracy:
-      COSEG label transfer 0.832 -> 0.805 (upright), generated chairs across groups 0.821
-      -> 0.802.  (Co-segmentation no longer objects since it reads a refined network's
-      coarse latent functions: COSEG upright 0.955 refined, 0.975 unrefined.)
+      in runs of at most its :attr:`~fmapflow.maps.matcher.Matcher.refine_levels` levels
+      (a configuration whose ``levels`` is still None counts as deeper), else off.
+      Measured within 0.10 (benchmarks/bench_shrec07_network.py, each class with the
+      probe's matcher, the network -> refined):
+
+      - spectral, 60 at any depth: SHREC'07 human .675 -> .776, armadillo .826 -> .854;
+      - rigid, 60 in single-level runs: SHREC'07 fourleg .664 -> .735, airplane .758 ->
+        .859 (pyFM's network on the same initial maps: .707, .774).  On chairs it costs a
+        little there: COSEG label transfer .781 -> .764, 30 generated chairs .859 ->
+        .854.  Above one level it stays off: on 900 generated chairs (3 levels) the
+        refined latent spaces made the run 2.2 times as long (level 2: x7.3) and the
+        across-group accuracy fell .817 -> .802;
+      - upright, off: COSEG label transfer .847 -> .812, co-segmentation .975 -> .955.
+
+      Co-segmentation and exploration read a refined network's coarse latent functions
+      (:func:`fmapflow.apps.explore.application_network`), and so does function transfer
+      when the refined bases are not orthogonal
+      (:meth:`fmapflow.workflow.stored.StoredNetwork.functional_map`).
     * ``latent_rank``: ``"gap"`` when every shape is a single-component manifold mesh,
       else ``"cut"``.  Measured: the gap rule lifts the unrefined SHREC'07 network from
       0.58 to 0.68 and keeps COSEG's co-segmentation (0.975), while on generated chairs
       (kNN bases) it kept 17 latent functions of a group and lost 6 points.
     """
     manifold_all = bool(len(manifold)) and all(bool(m) for m in manifold)
-    size = get_matcher(config.matcher).refine_size if config.refine_size is None else \
-        config.refine_size
+    if config.refine_size is None:
+        m = get_matcher(config.matcher)
+        deep = m.refine_levels is not None and (config.levels is None
+                                                or config.levels > m.refine_levels)
+        size = 0 if deep else m.refine_size
+    else:
+        size = config.refine_size
     rank = ("gap" if manifold_all else "cut") if config.latent_rank is None else \
         config.latent_rank
     return size, rank

@@ -167,8 +167,15 @@ def test_refinement_defaults_follow_the_matcher_and_the_meshes():
     from fmapflow.config import Config, refinement_defaults
 
     assert refinement_defaults(Config(matcher="spectral"), [True, True]) == (60, "gap")
+    assert refinement_defaults(Config(matcher="spectral", levels=3), [True]) == (60, "gap")
+    # rigid: refined in single-level runs only (levels unresolved: not refined)
     assert refinement_defaults(Config(matcher="rigid"), [True, True]) == (0, "gap")
+    assert refinement_defaults(Config(matcher="rigid", levels=1), [True]) == (60, "gap")
+    assert refinement_defaults(Config(matcher="rigid", levels=2), [False]) == (0, "cut")
     assert refinement_defaults(Config(matcher="upright"), [True, False]) == (0, "cut")
+    assert refinement_defaults(Config(matcher="upright", levels=1), [True]) == (0, "gap")
+    assert refinement_defaults(Config(matcher="rigid", levels=1, refine_size=0),
+                               [True]) == (0, "gap")
     assert refinement_defaults(Config(matcher="rigid", refine_size=45, latent_rank="cut"),
                                [True]) == (45, "cut")
     with pytest.raises(InputError, match="latent rank"):

@@ -194,7 +194,8 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
                    help="consistent refinement (Consistent ZoomOut) of every group's network "
                    "from K to this many eigenfunctions, and of the groups' representatives "
                    "at the levels above; <= K turns it off (default: the matcher's choice, "
-                   "60 with the spectral matcher, off with rigid and upright)")
+                   "60 with the spectral matcher, 60 with rigid in a single-level run, off "
+                   "otherwise)")
     r.add_argument("--latent-rank", default=_D("latent_rank"), choices=LATENT_RANKS,
                    help="how (9) chooses a group's latent dimension: gap (the largest gap of "
                    "the singular values above the cut) or cut (all of them, the paper); "
@@ -456,9 +457,11 @@ def _add_coseg(sub) -> None:
     c.add_argument("--heat", type=float, default=8.0,
                    help="heat-kernel smoothing of the face indicators (default 8)")
     c.add_argument("--latent", choices=list(LATENT_CHOICES), default="coarse",
-                   help="a refined run (--refine-size) is read through the latent functions "
-                   "of its basis size (coarse, default: robust on man-made shapes) or all "
-                   "of the refined network's (all: more parts on organic shapes)")
+                   help="a refined run (--refine-size) is read at its basis size (coarse, "
+                   "default, robust on man-made shapes: a single-level run's network "
+                   "before the refinement, a deeper one's coarse latent functions) or "
+                   "through all of the refined network's (all: more parts on organic "
+                   "shapes)")
     c.add_argument("--no-plot", action="store_true", help="no coseg.png")
     c.set_defaults(func=_cmd_coseg)
 

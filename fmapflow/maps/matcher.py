@@ -97,8 +97,10 @@ class Matcher(ABC):
         Default round-trip threshold (unit-area distance) of :func:`match_samples`.
     refine_size : int
         The consistent refinement's size in a run of this matcher when the configuration
-        leaves it to the data (0: off): a matcher for near-isometric shapes (spectral)
-        refines; the others do not (measured in ``Config.refine_size``).
+        leaves it to the data (0: off), for runs of at most ``refine_levels`` levels
+        (:func:`fmapflow.config.refinement_defaults` has the measurements).
+    refine_levels : int or None
+        The deepest hierarchy whose runs get that default refinement (None: any).
     isometric : bool
         Whether the matcher assumes near-isometric shapes: a refined network of its runs
         then gets orthogonal maps (:mod:`fmapflow.network.refine`, step 4).  Measured: on
@@ -117,6 +119,7 @@ class Matcher(ABC):
     basis_size: ClassVar[int | None] = None
     round_trip: ClassVar[float | None] = None
     refine_size: ClassVar[int] = 0
+    refine_levels: ClassVar[int | None] = None
     isometric: ClassVar[bool] = False
     stored_prefix: ClassVar[str | None] = None
 

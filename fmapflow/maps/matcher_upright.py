@@ -27,6 +27,9 @@ class UprightMatcher(RigidMatcher):
                "among chairs): support surfaces aligned, heights warped; ~3x slower than "
                "rigid")
     requires = Requirements(upright=True)
+    # not refined by default: its collections differ in proportions, and refining COSEG's
+    # chairs (one level) cost label transfer .847 -> .812 and co-segmentation .975 -> .955
+    refine_size = 0
 
     def match(self, data: Sequence[MatchData], pairs, out, dist, *, n_candidates,
               round_trip, options) -> None:
