@@ -3,10 +3,13 @@
 SHREC'07 (``../shared/data/shrec07``, Kim et al. 2011 protocol): for every class and every
 ordered pair of its 20 shapes, the ground-truth feature points of the source are mapped to
 the target and the geodesic error / sqrt(target area) is measured (a left/right flip
-counts as an error).  Methods, all measured in one run on the same initial maps:
+counts as an error).  The pairwise matcher of a class is the one ``fmapflow run`` would
+use (``--matcher auto``, the default: the probe on the 10 shapes a run probes; rigid for
+fourleg and airplane, spectral for human and armadillo); ``--matcher spectral`` gives
+the earlier benchmarks.  Methods, all measured in one run on the same initial maps:
 
-(a) ``initial``: the automatic initial maps (:mod:`fmapflow.maps.initial`, spectral
-    matcher), dense look-up of the feature points through the matcher's own map;
+(a) ``initial``: the matcher's initial maps (:mod:`fmapflow.maps.initial`), dense look-up
+    of the feature points through the matcher's own map;
     ``initial_k30`` is the same maps as the network sees them: the least-squares K = 30
     functional map of the pair's sample correspondences, converted to a point map;
 (b) ``lowrank``: the recovered maps of (7) alone (block X_ij of the solution);
@@ -18,8 +21,12 @@ counts as an error).  Methods, all measured in one run on the same initial maps:
     (:func:`fmapflow.network.refine.consistent_zoomout`, K 30 -> ``Config.refine_size``
     in steps of ``refine_step`` on ``refine_points`` farthest vertices per shape, the D2
     kNN pair graph of ``refine_knn`` neighbours, as a run does), point maps by latent
-    embeddings (:func:`~fmapflow.network.refine.latent_pointmap`); ``refined_raw``: the
-    same without the refinement's last step (orthogonal latent bases), for comparison;
+    embeddings (:func:`~fmapflow.network.refine.latent_pointmap`), with the run's rule
+    for the refinement's last step (orthogonal latent bases,
+    :func:`fmapflow.config.refined_orthogonal`: spectral only); ``refined_orth`` /
+    ``refined_raw``: with / without that step, for comparison.  The refinement runs for
+    every matcher (K 30 -> 60); ``default`` is what a single-level run with the matcher's
+    defaults gives (:func:`fmapflow.config.refinement_defaults`: refined or ``network``);
 (d) ``pyfm``: pyFM's functional map network (``pyFM.FMN``: consistent latent basis and
     consistent ZoomOut, Huang et al. 2020), fed the initial functional maps of the same
     matcher (``X_ij`` = the pull-back fmap of the reverse match, in pyFM's convention
@@ -28,8 +35,12 @@ counts as an error).  Methods, all measured in one run on the same initial maps:
 
 Function transfer (``*_fn``): a Gaussian bump of geodesic width 0.05 sqrt(area) at every
 ground-truth point of the source, carried by the functional map (``network``: X_ij of (c)
-at K = 30; ``refined`` / ``refined_raw``: ``Y_j^+ Y_i`` at K = 60), located on the target
-by its maximum and scored like a point.
+at K = 30; ``refined*``: ``Y_j^+ Y_i`` at K = 60; ``refined_raw_coarse``: the coarse
+latent functions of ``refined_raw`` at K = 30, :meth:`fmapflow.network.MapNetwork.coarse`),
+located on the target by its maximum and scored like a point.  A stored run carries
+functions (:meth:`fmapflow.workflow.stored.StoredNetwork.functional_map`) by ``refined``
+when its bases are orthogonal, else, single-level, by the solution before the refinement
+(``network``), deeper, by ``refined_raw_coarse``.
 
 Functional maps are converted to point maps by spectral nearest neighbours in the K = 30
 basis (``X_ij`` is ``(K_j, K_i)``: ``evecs_i[v] @ X_ij^T`` is looked up among the rows of
@@ -73,7 +84,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
-from fmapflow.config import Config, refinement_defaults  # noqa: E402
+from fmapflow.config import Config, refined_orthogonal, refinement_defaults  # noqa: E402
 from fmapflow.evaluation.datasets import camel_gallop, data_root, shrec07_class  # noqa: E402
 from fmapflow.evaluation.geodesic import geodesic_distances  # noqa: E402
 from fmapflow.evaluation.metrics import (  # noqa: E402
@@ -87,10 +98,13 @@ from fmapflow.geometry.sampling import farthest_point_sample  # noqa: E402
 from fmapflow.maps import spectral_match as sm  # noqa: E402
 from fmapflow.maps.correspondence import least_squares_map  # noqa: E402
 from fmapflow.maps.initial import (  # noqa: E402
+    dense_maps,
     functional_pair_correspondences,
     match_samples,
     prepare_matching,
 )
+from fmapflow.maps.probe import AUTO, spread_indices  # noqa: E402
+from fmapflow.maps.registry import matcher_names, shape_facts  # noqa: E402
 from fmapflow.maps.zoomout import zoomout  # noqa: E402
 from fmapflow.network import (  # noqa: E402
     MapNetwork,
@@ -105,7 +119,8 @@ CLASSES = ("human", "fourleg", "armadillo", "airplane")
 K_MATCH = 100  # eigenpairs of the matcher (descriptors)
 K_NET = 30  # the network's functional space (paper)
 METHODS = ("initial", "initial_k30", "lowrank", "network", "network_zoomout", "refined",
-           "refined_raw", "pyfm", "network_fn", "refined_fn", "refined_raw_fn")
+           "refined_orth", "refined_raw", "default", "pyfm", "network_fn", "refined_fn",
+           "refined_orth_fn", "refined_raw_fn", "refined_raw_coarse_fn")
 BUMP = 0.05  # width of the transferred bumps, in units of sqrt(source area)
 # symmetry / reliability experiments: options of match_samples
 VARIANTS = {
@@ -159,13 +174,14 @@ def truncate(basis: Basis, k: int) -> Basis:
     return replace(basis, evecs=np.asarray(basis.evecs[:, :k]), evals=np.asarray(basis.evals[:k]))
 
 
-def prepare(meshes, keys, cache_dir, n_samples, *, spectral=True):
+def prepare(meshes, keys, cache_dir, n_samples, *, matcher: str | None = "spectral"):
     out = []
     for mesh, key in zip(meshes, keys, strict=True):
         basis, basis_s = _basis(mesh, key, cache_dir)
         samples = sample_vertices(mesh, n_samples)
         t0 = time.perf_counter()
-        md = prepare_matching(mesh, samples, matcher="spectral", basis=basis) if spectral else None
+        md = None if matcher is None else prepare_matching(
+            mesh, samples, matcher=matcher, basis=basis if matcher == "spectral" else None)
         spec_s = time.perf_counter() - t0
         out.append({"mesh": mesh, "basis": basis, "net_basis": truncate(basis, K_NET),
                     "samples": samples, "md": md, "basis_s": basis_s, "spectral_s": spec_s})
@@ -212,23 +228,59 @@ def zoomout_points(X, shapes, i, j, verts, k_end=60):
     return sm.map_vertices(match, src, dst, verts, feature_weight=0.0)
 
 
-def run_refined(shapes, res, *, orthogonal=True):
-    """The run's consistent refinement (its defaults) of the network of ``res``
-    (``orthogonal=False``: without its final step, for comparison)."""
-    # a run's defaults on these meshes with the spectral matcher
-    size, _ = refinement_defaults(Config(matcher="spectral"), [True])
-    cfg = Config(matcher="spectral", refine_size=size)
+def refine_config(matcher: str) -> Config:
+    """The refinement a run of ``matcher`` does on these meshes, switched on where the
+    matcher leaves it off (``--refine-size`` of the spectral default, 60)."""
+    size, _ = refinement_defaults(Config(matcher=matcher), [True])
+    if size <= K_NET:
+        size, _ = refinement_defaults(Config(matcher="spectral"), [True])
+    return Config(matcher=matcher, refine_size=size)
+
+
+def run_refined(shapes, res, d2, matcher, *, orthogonal=None):
+    """The run's consistent refinement of the network of ``res`` (:func:`refine_config`);
+    ``orthogonal``: the run's rule (:func:`fmapflow.config.refined_orthogonal`) when None,
+    ``False`` without the final step, for comparison."""
+    cfg = refine_config(matcher)
+    if orthogonal is None:
+        orthogonal = refined_orthogonal(cfg)
     ev = [np.asarray(s["basis"].evecs[: s["mesh"].n_vertices])[
         farthest_point_sample(s["mesh"].vertices, cfg.refine_points, seed=cfg.seed)]
         for s in shapes]
-    d2 = np.stack([d2_descriptor(s["mesh"], n_pairs=cfg.d2_pairs, seed=cfg.seed)
-                   for s in shapes])
     pairs = latent_graph(d2, graph="knn", k=cfg.refine_knn)
     t0 = time.perf_counter()
     ref = consistent_zoomout(ev, res["net"].Y, res["net"].Y_pinv, pairs,
                              k_end=cfg.refine_size, step=cfg.refine_step,
                              orthogonal=orthogonal)
     return ref, time.perf_counter() - t0
+
+
+def choose_class_matcher(meshes, d2, requested: str) -> tuple[str, dict | None]:
+    """The matcher of a run on the class: ``requested``, or for ``"auto"`` the probe on
+    the shapes a run would probe (spread over the collection by D2, as
+    :func:`fmapflow.workflow.run` picks them)."""
+    if requested != "auto":
+        return requested, None
+    pick = spread_indices(d2, AUTO.n_shapes, seed=Config().seed)
+    facts = [shape_facts(m) for m in meshes]
+    name = AUTO.choose(facts, [meshes[k] for k in pick])
+    return name, getattr(AUTO, "last", None)
+
+
+def dense_fmaps(data, shapes, pairs, k):
+    """Per ordered pair (i, j), the pull-back ``F_i -> F_j`` ``(k, k)`` of the matcher's
+    dense map ``j -> i`` (all vertices of j; unmapped vertices left out of the projection),
+    pyFM's input convention."""
+    rev = np.ascontiguousarray(pairs[:, ::-1])
+    out = {}
+    for (j, i), T in zip(rev, dense_maps(data, rev), strict=True):
+        bi, bj = shapes[i]["basis"], shapes[j]["basis"]
+        ok = T >= 0
+        Ej = np.asarray(bj.evecs[: bj.n_vertices, :k])[ok]
+        w = np.asarray(bj.mass[: bj.n_vertices])[ok]
+        Ei = np.asarray(bi.evecs[: bi.n_vertices, :k])[T[ok]]
+        out[(int(i), int(j))] = Ej.T @ (w[:, None] * Ei)
+    return out
 
 
 def bump_points(X, shapes, i, j, rows_i):
@@ -349,7 +401,13 @@ def shrec_class(name, root, cache, args, pyfm_ok):
         meshes.append(mesh)
         points.append(pts)
         rows.append(geodesic_distances(mesh.vertices, mesh.faces, pts))
-    shapes = prepare(meshes, [f"{name}_{m.id}" for m in meshes], cache, args.samples)
+    cfg0 = Config()
+    d2 = np.stack([d2_descriptor(m, n_pairs=cfg0.d2_pairs, seed=cfg0.seed) for m in meshes])
+    matcher, probe = choose_class_matcher(meshes, d2, args.matcher)
+    print(f"  matcher: {matcher}" + (" (the probe's choice)" if probe else ""), flush=True)
+    shapes = prepare(meshes, [f"{name}_{m.id}" for m in meshes], cache, args.samples,
+                     matcher=matcher)
+    spectral = matcher == "spectral"
     N = len(shapes)
     pairs = np.array([(i, j) for i in range(N) for j in range(N) if i != j], dtype=np.int64)
     trees = [cKDTree(np.asarray(s["net_basis"].evecs[: s["mesh"].n_vertices])) for s in shapes]
@@ -362,14 +420,21 @@ def shrec_class(name, root, cache, args, pyfm_ok):
     errs: dict[str, list] = {m: [] for m in METHODS}
     t0 = time.perf_counter()
     primary = {}
-    for i, j in pairs:
-        primary[(i, j)] = sm.match_pair(data[i].payload, data[j].payload)[0]
+    if spectral:
+        for i, j in pairs:
+            primary[(i, j)] = sm.match_pair(data[i].payload, data[j].payload)[0]
+        for i, j in pairs:
+            pred = sm.map_vertices(primary[(i, j)], data[i].payload, data[j].payload,
+                                   points[i])
+            errs["initial"].append(err(j, pred, i))
+    else:
+        dense = dense_maps(data, pairs, vertices=[points[i] for i, _ in pairs])
+        for (i, j), pred in zip(pairs, dense, strict=True):
+            errs["initial"].append(err(j, pred, i))
     t_match = time.perf_counter() - t0
-    for i, j in pairs:
-        pred = sm.map_vertices(primary[(i, j)], data[i].payload, data[j].payload, points[i])
-        errs["initial"].append(err(j, pred, i))
 
-    entry = {"n_shapes": N, "n_pairs": len(pairs), "n_points": int(cls.n_points),
+    entry = {"matcher": matcher, "probe": probe,
+             "n_shapes": N, "n_pairs": len(pairs), "n_points": int(cls.n_points),
              "n_vertices": [m.n_vertices for m in meshes], "variants": {}}
     times = {
         "basis_s_per_shape": float(np.nanmean([s["basis_s"] for s in shapes]))
@@ -379,9 +444,12 @@ def shrec_class(name, root, cache, args, pyfm_ok):
     }
     # symmetry / reliability variants: (b) and (c) for each
     default = None
-    for v in args.variants:
+    # the variants are options of the spectral matcher; others run with their defaults
+    variants = args.variants if spectral else ["matcher"]
+    default_variant = args.default_variant if spectral else "matcher"
+    for v in variants:
         t0 = time.perf_counter()
-        M = match_samples(data, pairs, **VARIANTS[v])
+        M = match_samples(data, pairs, **VARIANTS.get(v, {}))
         t_ms = time.perf_counter() - t0
         res = run_network(shapes, pairs, M)
         ve = {"lowrank": [], "network": []}
@@ -398,14 +466,14 @@ def shrec_class(name, root, cache, args, pyfm_ok):
               f"{r['network']['within_0.05']:.3f} <=0.10 {r['network']['within_0.10']:.3f}  "
               f"kept {kept:.2f}  match {1e3 * t_ms / len(pairs):.1f} ms/pair, rec "
               f"{res['recovery_s']:.1f}s ext {res['extraction_s']:.1f}s", flush=True)
-        if v == args.default_variant:
+        if v == default_variant:
             default = (M, res)
     if default is None:
-        M = match_samples(data, pairs, **VARIANTS[args.default_variant])
+        M = match_samples(data, pairs, **VARIANTS[default_variant])
         default = (M, run_network(shapes, pairs, M))
     M, res = default
     times.update({"match_samples_ms_per_pair": entry["variants"].get(
-        args.default_variant, {}).get("_times", {}).get("match_samples_ms_per_pair"),
+        default_variant, {}).get("_times", {}).get("match_samples_ms_per_pair"),
         "recovery_s": res["recovery_s"], "extraction_s": res["extraction_s"],
         "latent_dim": res["latent_dim"]})
     t0 = time.perf_counter()
@@ -414,30 +482,45 @@ def shrec_class(name, root, cache, args, pyfm_ok):
         errs["initial_k30"].append(err(j, fmap_points(X0, shapes, trees, i, j, points[i]), i))
         for meth, X in network_maps(res, i, j).items():
             errs[meth].append(err(j, fmap_points(X, shapes, trees, i, j, points[i]), i))
-            if meth == "network":
+            if meth == "network" and spectral:  # on the spectral matcher's points
                 errs["network_zoomout"].append(err(j, zoomout_points(X, shapes, i, j,
                                                                      points[i]), i))
     times["network_zoomout_ms_per_pair"] = 1e3 * (time.perf_counter() - t0) / len(pairs)
-    ref, times["refine_s"] = run_refined(shapes, res)
-    raw, _ = run_refined(shapes, res, orthogonal=False)
+    rcfg = refine_config(matcher)
+    orth, times["refine_s"] = run_refined(shapes, res, d2, matcher, orthogonal=True)
+    raw = run_refined(shapes, res, d2, matcher, orthogonal=False)[0]
+    entry["refined_orthogonal"] = refined_orthogonal(rcfg)
+    variants = {"refined": orth if entry["refined_orthogonal"] else raw,
+                "refined_orth": orth, "refined_raw": raw}
+    coarse_raw = MapNetwork(Y=raw.Y, Y_pinv=raw.Y_pinv,
+                            basis_sizes=np.full(N, raw.Y.shape[2])).coarse(K_NET)
+    # what a single-level run with the matcher's defaults gives: refined or not
+    entry["default_refined"] = refinement_defaults(Config(matcher=matcher, levels=1),
+                                                   [True])[0] > K_NET
     for i, j in pairs:
-        errs["refined"].append(err(j, refined_points(ref, shapes, i, j, points[i]), i))
-        errs["refined_raw"].append(err(j, refined_points(raw, shapes, i, j, points[i]), i))
-        errs["network_fn"].append(err(j, bump_points(network_maps(res, i, j)["network"],
-                                                     shapes, i, j, rows[i]), i))
-        for key, r in (("refined_fn", ref), ("refined_raw_fn", raw)):
+        for key, r in variants.items():
+            errs[key].append(err(j, refined_points(r, shapes, i, j, points[i]), i))
             X = r.Y_pinv[j] @ r.Y[i]
-            errs[key].append(err(j, bump_points(X, shapes, i, j, rows[i]), i))
+            errs[key + "_fn"].append(err(j, bump_points(X, shapes, i, j, rows[i]), i))
+        X = network_maps(res, i, j)["network"]
+        errs["default"].append(errs["refined"][-1] if entry["default_refined"] else
+                               err(j, fmap_points(X, shapes, trees, i, j, points[i]), i))
+        errs["network_fn"].append(err(j, bump_points(X, shapes, i, j, rows[i]), i))
+        # the coarse latent functions, which carry functions in a refined run of several
+        # levels without orthogonal bases (a single-level one carries them by "network")
+        errs["refined_raw_coarse_fn"].append(err(j, bump_points(
+            coarse_raw.map(i, j), shapes, i, j, rows[i]), i))
     # (d) pyFM, fed the matcher's fmaps: maps[(i, j)] = F_i -> F_j = pull-back of j -> i
     if pyfm_ok:
-        fm = {(int(i), int(j)): primary[(j, i)].fmap for i, j in pairs}
+        fm = {(int(i), int(j)): primary[(j, i)].fmap for i, j in pairs} if spectral else \
+            dense_fmaps(data, shapes, pairs, K_NET)
         p2p, t_pyfm = run_pyfm(shapes, fm, PYFM_OPTIONS)
         times["pyfm_s"] = t_pyfm
         for i, j in pairs:
             pred = pyfm_points(p2p, shapes, i, j, points[i])
             errs["pyfm"].append(err(j, pred, i))
     entry["methods"] = summarize(errs, times)
-    entry["default_variant"] = args.default_variant
+    entry["default_variant"] = default_variant
     return entry
 
 
@@ -480,7 +563,9 @@ def camel(root, cache, args, pyfm_ok):
             errs[meth].append(err(i, j, fmap_points(X, shapes, trees, i, j, v)))
             if meth == "network":
                 errs["network_zoomout"].append(err(i, j, zoomout_points(X, shapes, i, j, v)))
-    ref, t_ref = run_refined(shapes, res)
+    cfg0 = Config()
+    d2 = np.stack([d2_descriptor(m, n_pairs=cfg0.d2_pairs, seed=cfg0.seed) for m in meshes])
+    ref, t_ref = run_refined(shapes, res, d2, "spectral")
     for i, j in pairs:
         errs["refined"].append(err(i, j, refined_points(ref, shapes, i, j, evalv[i])))
     times = {"basis_s_per_shape": float(np.nanmean([s["basis_s"] for s in shapes]))
@@ -532,6 +617,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="8 shapes of human and fourleg, default variant only, camel")
     ap.add_argument("--samples", type=int, default=60)
+    ap.add_argument("--matcher", default="auto", choices=["auto", *matcher_names()],
+                    help="the pairwise matcher (default %(default)s: the probe's choice per "
+                    "class, as `fmapflow run` makes it; spectral: the earlier benchmarks)")
     ap.add_argument("--sigma-cut", type=float, default=None,
                     help=f"singular-value cut of (9) (default {SIGMA_CUT}; the paper and "
                     "`fmapflow run` use 0.1)")
