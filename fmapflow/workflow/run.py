@@ -312,6 +312,11 @@ def _with_refinement(cfg: Config, manifold: list[bool]) -> Config:
     """``refine_size`` and ``latent_rank`` left to the data (None) resolved by
     :func:`fmapflow.config.refinement_defaults` from the scanned meshes."""
     size, rank = refinement_defaults(cfg, manifold)
+    if cfg.refine_size is None:
+        log.info("consistent refinement: %s (the default of the %s matcher in a run of %d "
+                 "level%s; --refine-size sets it)",
+                 f"K = {cfg.basis_size} -> {size}" if size > cfg.basis_size else "off",
+                 cfg.matcher, cfg.levels, "" if cfg.levels == 1 else "s")
     return replace(cfg, refine_size=size, latent_rank=rank)
 
 
