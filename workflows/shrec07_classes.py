@@ -1,8 +1,9 @@
 """Example workflow: one consistent network per SHREC'07 class, each in its own store.
 
 Reads ``../shared/data/shrec07/<class>/<id>/mesh.off`` in place (shape ids are the folder
-names), runs the single-level pipeline with the automatic (spectral) matcher, and logs a
-status line per class.  Resumable per class: finished classes are skipped.
+names), runs the single-level pipeline with the automatic matcher (the probe picks it per
+class: spectral for human and armadillo, rigid for fourleg and airplane; single-level runs
+of either are refined), and logs a status line per class.  Resumable per class: finished classes are skipped.
 
     .venv/bin/python workflows/shrec07_classes.py --out out/shrec07 --workers 2
     .venv/bin/python workflows/shrec07_classes.py --classes human fourleg --scheduler-file s.json
