@@ -3,7 +3,8 @@
 Reads ``../shared/data/shrec07/<class>/<id>/mesh.off`` in place (shape ids are the folder
 names), runs the single-level pipeline with the automatic matcher (the probe picks it per
 class: spectral for human and armadillo, rigid for fourleg and airplane; single-level runs
-of either are refined), and logs a status line per class.  Resumable per class: finished classes are skipped.
+of either are refined), and logs a status line per class.  Resumable per class: finished
+classes are skipped.
 
     .venv/bin/python workflows/shrec07_classes.py --out out/shrec07 --workers 2
     .venv/bin/python workflows/shrec07_classes.py --classes human fourleg --scheduler-file s.json
