@@ -167,6 +167,10 @@ def test_refined_run_is_cosegmented_at_its_basis_size(run, tmp_path):
     pos = {st.ids[int(k)]: p for p, k in enumerate(solved["members"])}
     for s in st.network.shape_ids:
         np.testing.assert_array_equal(net.Y[net.index(s)], solved["Y_solved"][pos[s]])
+    xr = pytest.importorskip("xarray")
+    ds = xr.open_zarr(store, group="levels/1/0", consolidated=False)
+    assert ds["Y_solved"].dims == ("member", "solved_latent", "basis_eigen")
+    assert ds.sizes["basis_eigen"] == 20 and ds.sizes["eigen"] == 30
     # functions travel by it too (no orthogonal bases here: the matcher is not spectral)
     from fmapflow.config import refined_orthogonal
 
