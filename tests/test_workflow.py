@@ -546,3 +546,23 @@ def test_refined_run_is_exactly_consistent_and_maps_well(client, chairs, finishe
                 assert X.shape == (30, 30) and not X[kb:].any() and not X[:, kb:].any()
                 np.testing.assert_allclose(X[:kb, :kb], coarse.map(sa, sb), atol=1e-12)
                 assert np.linalg.norm(X, 2) < 4.0
+
+
+def test_rigid_runs_are_refined_by_default_only_at_one_level(client, chairs, finished, tmp_path):
+    """The default refinement follows the matcher and the depth
+    (fmapflow.config.refinement_defaults): a single-level rigid run is refined to 60 and
+    keeps its solution before the refinement for the applications; the two-level run of
+    the same chairs is not refined."""
+    from fmapflow import open_store
+
+    deep = open_store(finished[0])
+    assert deep.config["levels"] == 2 and deep.config["refine_size"] == 0
+    store = tmp_path / "single.zarr"
+    cfg = replace(CFG, levels=1, matcher="rigid", refine_points=150)
+    assert run_collection(chairs / "shapes", store, config=cfg, client=client)["finished"]
+    st = open_store(store)
+    assert st.config["refine_size"] == 60 and st.network.K == 60
+    g1 = RunStore(store).marker("levels/1/0")["summary"]
+    assert g1["refine"]["sizes"][-1] == 60
+    basis = st.basis_network
+    assert basis.K == CFG.basis_size and basis.meta.get("solved") == CFG.basis_size
