@@ -495,8 +495,8 @@ def shrec_class(name, root, cache, args, pyfm_ok):
     coarse_raw = MapNetwork(Y=raw.Y, Y_pinv=raw.Y_pinv,
                             basis_sizes=np.full(N, raw.Y.shape[2])).coarse(K_NET)
     # what a single-level run with the matcher's defaults gives: refined or not
-    entry["default_refined"] = refinement_defaults(Config(matcher=matcher, levels=1),
-                                                   [True])[0] > K_NET
+    entry["default_refined"] = refinement_defaults(
+        Config(matcher=matcher, levels=1), [shape_facts(m).manifold for m in meshes])[0] > K_NET
     for i, j in pairs:
         for key, r in variants.items():
             errs[key].append(err(j, refined_points(r, shapes, i, j, points[i]), i))

@@ -102,8 +102,9 @@ class Config:
         network of every group grows from K = ``basis_size`` to this many eigenfunctions
         per shape, and the upper levels re-synchronize the groups' representatives at this
         size.  ``<= basis_size`` turns it off (the paper's network at K).  None: from the
-        run's matcher and depth (:func:`refinement_defaults`: 60 for spectral; 60 for
-        rigid in a single-level run, off above; off for upright).  Stored resolved.
+        run's matcher, depth and meshes (:func:`refinement_defaults`: 60 for spectral; 60
+        for rigid in a single-level run of manifold meshes, else off; off for upright).
+        Stored resolved.
     refine_step : int
         Eigenfunctions added per refinement step.
     refine_points : int
@@ -195,17 +196,20 @@ def refinement_defaults(config: Config, manifold) -> tuple[int, str]:
 
     * ``refine_size``: the run matcher's :attr:`~fmapflow.maps.matcher.Matcher.refine_size`
       in runs of at most its :attr:`~fmapflow.maps.matcher.Matcher.refine_levels` levels
-      (a configuration whose ``levels`` is still None counts as deeper), else off.
+      (a configuration whose ``levels`` is still None counts as deeper) and, for a
+      matcher with :attr:`~fmapflow.maps.matcher.Matcher.refine_manifold`, on collections
+      of single-component manifold meshes only; else off.
       Measured within 0.10 (benchmarks/bench_shrec07_network.py, each class with the
       probe's matcher, the network -> refined):
 
       - spectral, 60 at any depth: SHREC'07 human .675 -> .776, armadillo .826 -> .854;
-      - rigid, 60 in single-level runs: SHREC'07 fourleg .664 -> .735, airplane .758 ->
-        .859 (pyFM's network on the same initial maps: .707, .774).  On chairs it costs a
-        little there: COSEG label transfer .781 -> .764, 30 generated chairs .859 ->
-        .854.  Above one level it stays off: on 900 generated chairs (3 levels) the
-        refined latent spaces made the run 2.2 times as long (level 2: x7.3) and the
-        across-group accuracy fell .817 -> .802;
+      - rigid, 60 in single-level runs of manifold meshes: SHREC'07 fourleg .664 -> .735,
+        airplane .758 -> .859 (pyFM's network on the same initial maps: .707, .774); COSEG
+        chairs lose a little (label transfer .781 -> .764).  Off on polygon soups, whose
+        kNN-graph bases are not intrinsic: 40 generated chairs fell .842 -> .569 within
+        0.10 (30 others .859 -> .854).  Off above one level: on 900 generated chairs (3
+        levels) the refined latent spaces made the run 2.2 times as long (level 2: x7.3)
+        and the across-group accuracy fell .817 -> .802;
       - upright, off: COSEG label transfer .847 -> .812, co-segmentation .975 -> .955.
 
       Co-segmentation and exploration read a refined network's coarse latent functions
@@ -222,7 +226,8 @@ def refinement_defaults(config: Config, manifold) -> tuple[int, str]:
         m = get_matcher(config.matcher)
         deep = m.refine_levels is not None and (config.levels is None
                                                 or config.levels > m.refine_levels)
-        size = 0 if deep else m.refine_size
+        soup = m.refine_manifold and not manifold_all
+        size = 0 if deep or soup else m.refine_size
     else:
         size = config.refine_size
     rank = ("gap" if manifold_all else "cut") if config.latent_rank is None else \

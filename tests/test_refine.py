@@ -171,6 +171,8 @@ def test_refinement_defaults_follow_the_matcher_and_the_meshes():
     # rigid: refined in single-level runs only (levels unresolved: not refined)
     assert refinement_defaults(Config(matcher="rigid"), [True, True]) == (0, "gap")
     assert refinement_defaults(Config(matcher="rigid", levels=1), [True]) == (60, "gap")
+    # ... of manifold meshes: not on polygon soups
+    assert refinement_defaults(Config(matcher="rigid", levels=1), [True, False]) == (0, "cut")
     assert refinement_defaults(Config(matcher="rigid", levels=2), [False]) == (0, "cut")
     assert refinement_defaults(Config(matcher="upright"), [True, False]) == (0, "cut")
     assert refinement_defaults(Config(matcher="upright", levels=1), [True]) == (0, "gap")

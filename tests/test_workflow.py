@@ -548,18 +548,31 @@ def test_refined_run_is_exactly_consistent_and_maps_well(client, chairs, finishe
                 assert np.linalg.norm(X, 2) < 4.0
 
 
-def test_rigid_runs_are_refined_by_default_only_at_one_level(client, chairs, finished, tmp_path):
-    """The default refinement follows the matcher and the depth
-    (fmapflow.config.refinement_defaults): a single-level rigid run is refined to 60 and
-    keeps its solution before the refinement for the applications; the two-level run of
-    the same chairs is not refined."""
+def test_rigid_runs_are_refined_by_default_on_one_level_of_manifolds(client, chairs, finished,
+                                                                     tmp_path):
+    """The default refinement follows the matcher, the depth and the meshes
+    (fmapflow.config.refinement_defaults): a single-level rigid run of manifold meshes is
+    refined to 60 and keeps its solution before the refinement for the applications; the
+    generated chairs (polygon soups) are not refined, in one level or two."""
+    import trimesh
+
     from fmapflow import open_store
 
     deep = open_store(finished[0])
     assert deep.config["levels"] == 2 and deep.config["refine_size"] == 0
-    store = tmp_path / "single.zarr"
+    soups = tmp_path / "soups.zarr"
     cfg = replace(CFG, levels=1, matcher="rigid", refine_points=150)
-    assert run_collection(chairs / "shapes", store, config=cfg, client=client)["finished"]
+    assert run_collection(chairs / "shapes", soups, config=cfg, client=client)["finished"]
+    assert open_store(soups).config["refine_size"] == 0
+    folder = tmp_path / "blobs"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for k in range(5):  # ellipsoids: single-component manifold meshes
+        m = trimesh.creation.icosphere(subdivisions=3)
+        m.apply_scale(1.0 + 0.3 * rng.random(3))
+        m.export(folder / f"blob{k}.off")
+    store = tmp_path / "blobs.zarr"
+    assert run_collection(folder, store, config=cfg, client=client)["finished"]
     st = open_store(store)
     assert st.config["refine_size"] == 60 and st.network.K == 60
     g1 = RunStore(store).marker("levels/1/0")["summary"]

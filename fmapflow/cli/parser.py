@@ -194,8 +194,8 @@ Shape ids are the file names without extension (DIR/12.off -> 12; DIR/<id>/mesh.
                    help="consistent refinement (Consistent ZoomOut) of every group's network "
                    "from K to this many eigenfunctions, and of the groups' representatives "
                    "at the levels above; <= K turns it off (default: the matcher's choice, "
-                   "60 with the spectral matcher, 60 with rigid in a single-level run, off "
-                   "otherwise)")
+                   "60 with the spectral matcher, 60 with rigid in a single-level run of "
+                   "manifold meshes, off otherwise)")
     r.add_argument("--latent-rank", default=_D("latent_rank"), choices=LATENT_RANKS,
                    help="how (9) chooses a group's latent dimension: gap (the largest gap of "
                    "the singular values above the cut) or cut (all of them, the paper); "

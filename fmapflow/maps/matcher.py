@@ -101,6 +101,8 @@ class Matcher(ABC):
         (:func:`fmapflow.config.refinement_defaults` has the measurements).
     refine_levels : int or None
         The deepest hierarchy whose runs get that default refinement (None: any).
+    refine_manifold : bool
+        Whether that default needs every shape to be a single-component manifold mesh.
     isometric : bool
         Whether the matcher assumes near-isometric shapes: a refined network of its runs
         then gets orthogonal maps (:mod:`fmapflow.network.refine`, step 4).  Measured: on
@@ -120,6 +122,7 @@ class Matcher(ABC):
     round_trip: ClassVar[float | None] = None
     refine_size: ClassVar[int] = 0
     refine_levels: ClassVar[int | None] = None
+    refine_manifold: ClassVar[bool] = False
     isometric: ClassVar[bool] = False
     stored_prefix: ClassVar[str | None] = None
 

@@ -34,11 +34,12 @@ class RigidMatcher(Matcher):
     # on generated chairs the filter drops mostly correct correspondences between
     # different chairs, whose counterparts legitimately lie off the round trip
     round_trip = None
-    # refined in single-level runs only: there it costs seconds and lifts SHREC'07 fourleg
-    # and airplane, while above one level the larger latent spaces cost x2.2 and the
-    # chairs lose across groups (fmapflow.config.refinement_defaults)
+    # refined in single-level runs of manifold meshes only: there it costs seconds and lifts
+    # SHREC'07 fourleg and airplane; on polygon soups (kNN bases) it can collapse, and above
+    # one level the larger latent spaces cost x2.2 (fmapflow.config.refinement_defaults)
     refine_size = 60
     refine_levels = 1
+    refine_manifold = True
     stored_prefix = "rigid_"
 
     def prepare(self, shape: Shape, samples: np.ndarray, *, basis=None, seed: int = 0,

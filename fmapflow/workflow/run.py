@@ -314,9 +314,10 @@ def _with_refinement(cfg: Config, manifold: list[bool]) -> Config:
     size, rank = refinement_defaults(cfg, manifold)
     if cfg.refine_size is None:
         log.info("consistent refinement: %s (the default of the %s matcher in a run of %d "
-                 "level%s; --refine-size sets it)",
+                 "level%s on %s; --refine-size sets it)",
                  f"K = {cfg.basis_size} -> {size}" if size > cfg.basis_size else "off",
-                 cfg.matcher, cfg.levels, "" if cfg.levels == 1 else "s")
+                 cfg.matcher, cfg.levels, "" if cfg.levels == 1 else "s",
+                 "manifold meshes" if all(manifold) else "meshes that are not all manifold")
     return replace(cfg, refine_size=size, latent_rank=rank)
 
 
