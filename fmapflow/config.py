@@ -212,9 +212,10 @@ def refinement_defaults(config: Config, manifold) -> tuple[int, str]:
         and the across-group accuracy fell .817 -> .802;
       - upright, off: COSEG label transfer .847 -> .812, co-segmentation .975 -> .955.
 
-      Co-segmentation and exploration read a refined network's coarse latent functions
-      (:func:`fmapflow.apps.explore.application_network`), and so does function transfer
-      when the refined bases are not orthogonal
+      Co-segmentation and exploration read a refined network at ``basis_size``
+      (:attr:`fmapflow.workflow.stored.StoredNetwork.basis_network`: the solution before
+      the refinement where :func:`keeps_solved_network`, else the coarse latent
+      functions), and so does function transfer when the refined bases are not orthogonal
       (:meth:`fmapflow.workflow.stored.StoredNetwork.functional_map`).
     * ``latent_rank``: ``"gap"`` when every shape is a single-component manifold mesh,
       else ``"cut"``.  Measured: the gap rule lifts the unrefined SHREC'07 network from
@@ -250,6 +251,16 @@ def refined_orthogonal(config) -> bool:
         return bool(get_matcher(name).isometric)
     except InputError:  # "auto" before the probe resolved it
         return False
+
+
+def keeps_solved_network(config) -> bool:
+    """Whether a run keeps its level-1 solution of (7)-(8) beside the refined network
+    (``Y_solved``, read by :attr:`fmapflow.workflow.stored.StoredNetwork.basis_network`):
+    a refined single-level run whose bases are not made orthogonal (:func:`refined_orthogonal`).
+    ``config``: a resolved :class:`Config` or a stored configuration (dict)."""
+    get = config.get if isinstance(config, dict) else lambda k: getattr(config, k)
+    refined = int(get("refine_size") or 0) > int(get("basis_size"))
+    return refined and get("levels") == 1 and not refined_orthogonal(config)
 
 
 def stored_refined(config: dict) -> bool:

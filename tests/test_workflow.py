@@ -539,6 +539,8 @@ def test_refined_run_is_exactly_consistent_and_maps_well(client, chairs, finishe
         # norms 8.8 median, 137 at most here; 525 / 36577 on COSEG's chairs at K = 60)
         kb = int(st.config["basis_size"])
         coarse = net.coarse(kb)
+        with pytest.raises(InputError):  # kept by single-level runs only
+            RunStore(store).read("levels/1/0", "Y_solved")
         for a in groups[0]:
             for b in groups[1]:
                 sa, sb = ids[a], ids[b]

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from distributed import get_worker
 
-from ..config import Config, refined_orthogonal
+from ..config import Config, keeps_solved_network, refined_orthogonal
 from ..errors import FmapflowError, InputError, ShapeError
 from ..geometry import compute_basis, load_shape, sample_vertices
 from ..geometry.descriptors import d2_descriptor
@@ -443,7 +443,7 @@ def solve_shape_group(
             "solved_latent_dim": int(Y.shape[1]),
         })
         if cfg.refining:
-            if not refined_orthogonal(cfg):
+            if keeps_solved_network(cfg):
                 # kept beside the refined network, whose bases are ill-conditioned: the
                 # applications read it (StoredNetwork.basis_network)
                 solved = {"Y_solved": Y, "Y_pinv_solved": Yp}

@@ -25,7 +25,12 @@ from typing import Any
 
 import numpy as np
 
-from ..config import refined_orthogonal, stored_network_size, stored_refined
+from ..config import (
+    keeps_solved_network,
+    refined_orthogonal,
+    stored_network_size,
+    stored_refined,
+)
 from ..errors import FmapflowError, InputError
 from ..geometry import Shape, load_shape
 from ..geometry.mesh import read_trimesh
@@ -352,8 +357,8 @@ class StoredNetwork:
 
         * An unrefined run: :attr:`network`.
         * A refined single-level run whose refined bases are not orthogonal (rigid,
-          upright: :func:`fmapflow.config.refined_orthogonal`): the group's own solution of
-          (7)-(8) before the refinement (stored beside it, ``Y_solved``), with the same
+          upright: :func:`fmapflow.config.keeps_solved_network`): the group's own solution
+          of (7)-(8) before the refinement (stored beside it, ``Y_solved``), with the same
           shapes in the same order as :attr:`network`.
         * Any other refined run (or a store written before ``Y_solved``): the refined
           network's coarse latent functions (:meth:`MapNetwork.coarse`).
@@ -369,7 +374,7 @@ class StoredNetwork:
             return net
         size = int(cfg["basis_size"])
         d = None
-        if len(self.meta["hierarchy"]["levels"]) == 1 and not refined_orthogonal(cfg):
+        if keeps_solved_network(cfg):
             try:
                 d = self.store.read(level_path(1, 0), "members", "Y_solved", "Y_pinv_solved")
             except InputError:  # written before Y_solved was kept
