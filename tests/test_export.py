@@ -106,6 +106,7 @@ def test_pair_files_hold_the_maps(run, pairs_export):
     assert (out / "transfer.png").stat().st_size > 0
     doc = json.loads((out / "export.json").read_text())
     assert doc["n_pairs"] == 2 and doc["template"] == pairs[0][0]
+    assert doc["conversion"] == st.point_conversion()
 
 
 def test_shape_files(run, pairs_export):

@@ -9,7 +9,7 @@ import pytest
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from fmapflow.maps.pointmap import fmap_to_pointmap, pointmap_to_fmap
+from fmapflow.maps.pointmap import fmap_to_pointmap, guided_pointmap, pointmap_to_fmap
 
 
 def _graph_laplacian(points, k=8, eps=0.01):
@@ -113,3 +113,62 @@ def test_validation():
         pointmap_to_fmap(np.full(6, 9), Ps, Pt, np.ones(6))
     # Extra basis columns are ignored: the map's size decides.
     assert fmap_to_pointmap(np.eye(2), np.eye(5)[:, :4], np.eye(5)[:, :3]).shape == (5,)
+
+
+def _guided_brute(es, et, prior, pt, c):
+    """guided_pointmap written the slow way: full distance matrices and argsort."""
+    d_emb = ((es[:, None, :] - et[None]) ** 2).sum(-1)
+    short = np.argsort(d_emb, axis=1)[:, :c]
+    d_sp = np.linalg.norm(pt[short] - prior[:, None, :], axis=-1)
+    return short[np.arange(len(es)), d_sp.argmin(axis=1)]
+
+
+def test_guided_agrees_with_brute_force_and_with_nn_for_one_candidate():
+    rng = np.random.default_rng(5)
+    et, pt = rng.standard_normal((300, 8)), rng.random((300, 3))
+    es, prior = rng.standard_normal((120, 8)), rng.random((120, 3))
+    for c in (1, 7, 20):
+        np.testing.assert_array_equal(guided_pointmap(es, et, prior, pt, candidates=c),
+                                      _guided_brute(es, et, prior, pt, c))
+    X = rng.standard_normal((8, 6))
+    Ps = rng.standard_normal((50, 6))
+    np.testing.assert_array_equal(
+        guided_pointmap(Ps @ X.T, et, rng.random((50, 3)), pt, candidates=1),
+        fmap_to_pointmap(X, Ps, et, method="nn"))
+
+
+def test_guided_resolves_what_the_embedding_cannot():
+    # two copies of one point set side by side, the right one (+5 in x) slightly farther in
+    # the embedding: the embedding alone always picks the wrong copy, a prior near the
+    # right copy (noise within its spacing) the right vertex
+    rng = np.random.default_rng(1)
+    n = 200
+    P = rng.random((n, 3))
+    pt = np.vstack([P, P + [5.0, 0.0, 0.0]])
+    E = rng.standard_normal((n, 6))
+    et = np.vstack([E, E + 1e-3])
+    idx = rng.choice(n, 80, replace=False)
+    es = E[idx]
+    prior = P[idx] + [5.0, 0.0, 0.0] + 0.2 * rng.standard_normal((80, 3))
+    np.testing.assert_array_equal(guided_pointmap(es, et, prior, pt, candidates=1), idx)
+    np.testing.assert_array_equal(guided_pointmap(es, et, prior, pt, candidates=2), idx + n)
+    # no prior (NaN rows): the embedding's nearest neighbour
+    prior[::2] = np.nan
+    got = guided_pointmap(es, et, prior, pt, candidates=2)
+    np.testing.assert_array_equal(got[::2], idx[::2])
+    np.testing.assert_array_equal(got[1::2], idx[1::2] + n)
+
+
+def test_guided_validation():
+    es, et, pr, pt = np.ones((4, 3)), np.ones((5, 3)), np.ones((4, 3)), np.ones((5, 3))
+    with pytest.raises(ValueError, match="same number of columns"):
+        guided_pointmap(es, np.ones((5, 2)), pr, pt)
+    with pytest.raises(ValueError, match="prior"):
+        guided_pointmap(es, et, np.ones((3, 3)), pt)
+    with pytest.raises(ValueError, match="points_tgt"):
+        guided_pointmap(es, et, pr, np.ones((5, 2)))
+    with pytest.raises(ValueError, match="candidates"):
+        guided_pointmap(es, et, pr, pt, candidates=0)
+    # more candidates than target points: all of them
+    assert guided_pointmap(es, et, pr, pt, candidates=50).shape == (4,)
+    assert guided_pointmap(np.ones((0, 3)), et, np.ones((0, 3)), pt).shape == (0,)

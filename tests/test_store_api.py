@@ -3,8 +3,10 @@
 * every array of a finished two-level run carries the dimension names of the schema and
   every node opens as an ``xarray`` Dataset;
 * the API's maps are the network's: ``functional_map = Y_t^+ Y_s``, ``transfer`` is the
-  nearest neighbour of the mapped spectral coordinates, ``pointwise_map`` agrees with it,
-  the CLI prints the same ids;
+  nearest neighbour of the mapped spectral coordinates (``conversion="embedding"``) or,
+  by default in this rigid run, of the 20 nearest the one nearest to the matcher's image
+  (``"guided"``), which maps better; ``pointwise_map`` agrees with it, the CLI prints
+  the same ids; without its meshes the default falls back to the embedding;
 * the stored basis is mass-orthonormal where the basis lives on the vertices only;
 * stores of format version 1 (no mass, no dimension names) still read;
 * the writers refuse arrays the schema does not know, or of the wrong dtype.
@@ -105,15 +107,55 @@ def test_functional_map_and_transfer_are_the_networks(run):
     ba, bb = st.basis(a), st.basis(b)
     vids_a, vids_b = st.vertex_ids(a), st.vertex_ids(b)
     verts = vids_a[:: max(1, len(vids_a) // 50)]
-    got = st.transfer(a, b, verts)
+    got = st.transfer(a, b, verts, conversion="embedding")
     # by hand: nearest target row to X applied to the source rows' spectral coordinates
     rows = np.searchsorted(vids_a, verts)
     mapped = ba.evecs[rows] @ X.T
     d = ((mapped[:, None, :] - bb.evecs[None]) ** 2).sum(-1)
     np.testing.assert_array_equal(got, vids_b[np.argmin(d, axis=1)])
-    dense = st.pointwise_map(a, b)
+    dense = st.pointwise_map(a, b, conversion="embedding")
     np.testing.assert_array_equal(dense[verts], got)
     assert (dense[vids_a] >= 0).all()
+    # guided (this run's default): of the 20 nearest rows, the one nearest in space to
+    # where the run's matcher sends the vertex
+    assert st.point_conversion() == "guided" and st.point_conversion("embedding") == "embedding"
+    short = np.argsort(d, axis=1)[:, :20]
+    mesh_b = st.mesh(b)
+    prior = mesh_b.vertices[mesh_b.map_vertex_ids(st.match(a, b, verts))]
+    pick = np.linalg.norm(mesh_b.vertices[short] - prior[:, None], axis=-1).argmin(axis=1)
+    guided = st.transfer(a, b, verts)
+    np.testing.assert_array_equal(guided, vids_b[short[np.arange(len(verts)), pick]])
+    np.testing.assert_array_equal(st.pointwise_map(a, b)[verts], guided)
+    with pytest.raises(InputError, match="conversion"):
+        st.transfer(a, b, verts, conversion="bogus")
+
+
+def test_guided_point_maps_beat_the_embedding_alone(run):
+    # measured on this run (8 chairs, K = 12): within 0.10, same group .856 against .810,
+    # across groups .775 against .659
+    from fmapflow.demos.score import score_generated
+
+    res = score_generated(run, run.parent / "coll" / "truth", n_pairs=20, n_vertices=200)
+    for cat in ("same group", "across groups"):
+        acc = res[cat]
+        assert acc["network"]["within_0.10"] >= acc["network (embedding)"]["within_0.10"] + 0.03
+
+
+def test_without_meshes_point_maps_fall_back_to_the_embedding(run, monkeypatch, caplog):
+    st = fmapflow.open_store(run)
+    a, b = st.ids[0], st.ids[3]
+    verts = st.vertex_ids(a)[:30]
+    emb = st.transfer(a, b, verts, conversion="embedding")
+
+    def gone(shape_id, *, check=False):
+        raise InputError(f"shape {shape_id!r}: cannot reload its mesh: no such file")
+
+    monkeypatch.setattr(st, "mesh", gone)
+    with caplog.at_level("WARNING", logger="fmapflow"):
+        np.testing.assert_array_equal(st.transfer(a, b, verts), emb)
+    assert "embedding alone" in caplog.text and "no such file" in caplog.text
+    with pytest.raises(InputError, match="guided conversion needs the input meshes"):
+        st.transfer(a, b, verts, conversion="guided")
 
 
 def test_the_cli_prints_the_api_ids(run, capsys):
@@ -125,6 +167,10 @@ def test_the_cli_prints_the_api_ids(run, capsys):
                  "--vertices", "0,5,7"]) == 0
     printed = [int(x) for x in capsys.readouterr().out.split()]
     assert printed == st.transfer(a, b, [0, 5, 7]).tolist()
+    assert main(["transfer", "--store", str(run), "--source", a, "--target", b,
+                 "--vertices", "0,5,7", "--conversion", "embedding"]) == 0
+    printed = [int(x) for x in capsys.readouterr().out.split()]
+    assert printed == st.transfer(a, b, [0, 5, 7], conversion="embedding").tolist()
 
 
 def test_stored_basis_is_nearly_mass_orthonormal(run):

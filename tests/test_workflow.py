@@ -489,6 +489,12 @@ def test_refined_run_is_exactly_consistent_and_maps_well(client, chairs, finishe
     assert summary["finished"]
     st = open_store(store)
     assert st.config["refine_size"] == 30
+    # a refined network's latent embedding converts alone (the alignment prior did not
+    # help it on SHREC'07); the unrefined run of the same matcher is guided
+    assert st.point_conversion() == "embedding"
+    assert open_store(finished[0]).point_conversion() == (
+        "guided" if open_store(finished[0]).config["matcher"] in ("rigid", "upright")
+        else "embedding")
     net = st.network
     assert net.Y.shape[1:] == (30, 30) and net.latent_dim == 30
     g1 = RunStore(store).marker("levels/1/0")["summary"]
@@ -519,7 +525,8 @@ def test_refined_run_is_exactly_consistent_and_maps_well(client, chairs, finishe
             for b in groups[1][:3]:
                 sa, sb = ids[a], ids[b]
                 verts = np.arange(0, 300, 5)
-                out = s.transfer(sa, sb, verts)
+                # the same conversion for both runs: refinement against none
+                out = s.transfer(sa, sb, verts, conversion="embedding")
                 true = true_correspondence(load_truth(chairs / "truth" / f"{sa}.npz"),
                                            load_truth(chairs / "truth" / f"{sb}.npz"),
                                            vertices=verts)

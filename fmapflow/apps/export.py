@@ -244,7 +244,7 @@ def write_transfer_picture(st: StoredNetwork, template: str, colours: dict, path
 # -- the whole export -------------------------------------------------------------------------
 def export_run(store, out, *, pairs=None, to: str | None = None, all_pairs: bool = False,
                shapes=None, ply: bool = False, template: str | None = None,
-               coseg=None, yes: bool = False) -> dict[str, Any]:
+               coseg=None, yes: bool = False, conversion: str = "auto") -> dict[str, Any]:
     """Export a finished run to ``out`` (module docstring); returns ``export.json``'s dict.
 
     Parameters
@@ -264,8 +264,13 @@ def export_run(store, out, *, pairs=None, to: str | None = None, all_pairs: bool
         The shape whose colour field is carried (default: the first exported shape).
     coseg : path, optional
         A ``fmapflow coseg --out`` folder: also ``meshes/<id>.coseg.ply``.
+    conversion : {"auto", "embedding", "guided"}
+        How the point maps are taken from the network
+        (:meth:`fmapflow.workflow.stored.StoredNetwork.transfer`); ``export.json`` records
+        the one used.
     """
     st = _store(store)
+    used = st.point_conversion(conversion)
     sel = select_pairs(st, pairs=pairs, to=to, all_pairs=all_pairs)
     if shapes == "all" or (isinstance(shapes, Sequence) and list(shapes) == ["all"]):
         shapes = [str(s) for s in st.network.shape_ids]
@@ -294,7 +299,7 @@ def export_run(store, out, *, pairs=None, to: str | None = None, all_pairs: bool
         st.export_shape(s, out)
     step = max(1, len(sel) // 10)
     for k, (a, b) in enumerate(sel):
-        st.export_pair(a, b, out)
+        st.export_pair(a, b, out, conversion=conversion)
         if (k + 1) % step == 0 and len(sel) > 20:
             log.info("export: %d of %d pairs", k + 1, len(sel))
     pictured = [template, *[s for s in shapes if s != template][:PICTURE_SHAPES]]
@@ -327,7 +332,7 @@ def export_run(store, out, *, pairs=None, to: str | None = None, all_pairs: bool
         "maps": str(out / "maps") if len(sel) else None,
         "ply": [str(p) for p in written_ply], "coseg_ply": [str(p) for p in written_seg],
         **({"part_names": cdoc["part_names"]} if "part_names" in cdoc else {}),
-        "figure": str(figure), "estimate_bytes": est,
+        "figure": str(figure), "estimate_bytes": est, "conversion": used,
         "formula": "f_t = Phi_t X_st Phi_s^+ f_s, Phi_s^+ = Phi_s^T diag(mass)",
     }
     (out / "export.json").write_text(json.dumps(doc, indent=2))

@@ -141,7 +141,8 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 
 def _cmd_transfer(args: argparse.Namespace) -> int:
-    out = _reader(args).transfer(args.source, args.target, _vertex_ids(args))
+    out = _reader(args).transfer(args.source, args.target, _vertex_ids(args),
+                                 conversion=args.conversion)
     sys.stdout.write("".join(f"{int(v)}\n" for v in out))
     return 0
 
@@ -219,7 +220,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
         _opened(args), args.out, pairs=parse_pairs(args.pairs) if args.pairs else None,
         to=args.to, all_pairs=args.all, ply=args.ply, template=args.template,
         shapes=parse_ids(args.shapes) if args.shapes else None, coseg=args.coseg,
-        yes=args.yes)
+        yes=args.yes, conversion=args.conversion)
     log.info("wrote %d pairs, %d shapes%s, transfer.png (template %s) to %s",
              res["n_pairs"], len(res["shapes"]),
              f", {len(res['ply']) + len(res['coseg_ply'])} PLY meshes"

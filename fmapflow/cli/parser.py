@@ -280,6 +280,16 @@ def _add_status(sub) -> None:
     t.set_defaults(func=_cmd_status)
 
 
+_CONVERSION_HELP = (
+    "how point maps are taken from the network: embedding = the target vertex nearest in "
+    "the network's spectral (or latent) coordinates; guided = of the 20 nearest in them, "
+    "the one nearest to where the run's matcher puts the point (needs the input meshes); "
+    "auto (default) = guided for unrefined runs of the rigid and upright matchers, whose "
+    "alignment places points within a part (generated chairs: above both the embedding "
+    "and `fmapflow match`), else embedding")
+
+
+
 def _add_transfer(sub) -> None:
     """The ``transfer`` command."""
     x = sub.add_parser(
@@ -293,6 +303,8 @@ def _add_transfer(sub) -> None:
     x.add_argument("--target", required=True, help="target shape id")
     x.add_argument("--vertices", default=None, help="comma-separated source vertex ids")
     x.add_argument("--vertices-file", default=None, help="file with one source vertex id per line")
+    x.add_argument("--conversion", choices=("auto", "embedding", "guided"), default="auto",
+                   help=_CONVERSION_HELP)
     x.set_defaults(func=_cmd_transfer)
 
 
@@ -498,6 +510,8 @@ def _add_export(sub) -> None:
                    help="shape whose colour field is carried (default: the first exported)")
     x.add_argument("--coseg", default=None, metavar="DIR",
                    help="a `fmapflow coseg --out` folder: also meshes/<id>.coseg.ply")
+    x.add_argument("--conversion", choices=("auto", "embedding", "guided"), default="auto",
+                   help=_CONVERSION_HELP)
     x.set_defaults(func=_cmd_export)
 
 

@@ -2,9 +2,12 @@
 
 Used by the demo, the tests and the benchmarks: random shape pairs (within a level-1 group
 and across groups), random vertices, the image through the network's map against the
-generator's true correspondence, Euclidean error over sqrt(target area).  The baseline
-from the same run is the pairwise least-squares map (1) of the pair's own automatic
-correspondences (the initial map).
+generator's true correspondence, Euclidean error over sqrt(target area).  The baselines
+from the same run are the pairwise least-squares map (1) of the pair's own automatic
+correspondences (the initial map), the matcher's own dense map (``fmapflow match``) and,
+when the network's point maps are guided by the matcher's alignment
+(:meth:`~fmapflow.workflow.stored.StoredNetwork.transfer`), the network's maps by their
+embedding alone.
 """
 
 from __future__ import annotations
@@ -87,7 +90,10 @@ def score_generated(
     out: dict[str, Any] = {}
     for cat, pairs in cats.items():
         errs: dict[str, list[np.ndarray]] = {"network": []}
+        guided = run.point_conversion() == "guided"
         if baseline:
+            if guided:
+                errs["network (embedding)"] = []
             errs["pairwise (1)"] = []
             errs["match"] = []
         for si, ti in pairs:
@@ -101,6 +107,9 @@ def score_generated(
                 continue
             tgt = T["mesh"]
             maps = {"network": run.transfer_rows(si, ti, rows)}
+            if baseline and guided:
+                maps["network (embedding)"] = run.transfer_rows(si, ti, rows,
+                                                                conversion="embedding")
             if baseline:
                 md = [prepare_matching(x["mesh"], x["samples"], matcher=cfg["matcher"],
                                        seed=cfg["seed"]) for x in (S, T)]
@@ -111,7 +120,7 @@ def score_generated(
                 # the matcher's own dense map (fmapflow match): what the network starts from
                 maps["match"] = dense_maps(md, np.array([[0, 1]]), vertices=[rows])[0]
             for name, X in maps.items():
-                if name in ("match", "network"):
+                if name in ("match", "network", "network (embedding)"):
                     pred = X
                     if (pred < 0).any():  # no map: count as maximally wrong
                         pred = np.where(pred < 0, 0, pred)

@@ -110,6 +110,11 @@ class Matcher(ABC):
         -> .718; on 240 generated chairs (rigid, refined) the point maps fell from .847
         -> .790 within a group and .804 -> .701 across, so the others keep the
         synchronization's bases.
+    spatial : bool
+        Whether its dense map comes from a spatial alignment of the two shapes (rigid,
+        upright).  Point maps of the network then take it as a prior
+        (:func:`fmapflow.maps.pointmap.guided_pointmap`; ``fmapflow transfer
+        --conversion``); an intrinsic matcher's map (spectral) is not one.
     stored_prefix : str or None
         Prefix of the per-shape arrays the workflow stores for the representatives of a
         level-1 group (None: nothing is stored; inter-latent tasks prepare again).
@@ -124,6 +129,7 @@ class Matcher(ABC):
     refine_levels: ClassVar[int | None] = None
     refine_manifold: ClassVar[bool] = False
     isometric: ClassVar[bool] = False
+    spatial: ClassVar[bool] = False
     stored_prefix: ClassVar[str | None] = None
 
     @abstractmethod

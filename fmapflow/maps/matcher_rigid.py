@@ -40,6 +40,9 @@ class RigidMatcher(Matcher):
     refine_size = 60
     refine_levels = 1
     refine_manifold = True
+    # the alignment places a point precisely within its part: the network's point maps
+    # take it as a prior (guided_pointmap)
+    spatial = True
     stored_prefix = "rigid_"
 
     def prepare(self, shape: Shape, samples: np.ndarray, *, basis=None, seed: int = 0,

@@ -19,6 +19,10 @@ Two point-map directions occur, and they are different objects:
 
 For a bijection the two are inverse to each other: ``fmap_to_pointmap(pointmap_to_fmap(p))``
 recovers ``argsort(p)``, the inverse permutation.
+
+:func:`guided_pointmap` converts with a spatial prior as well: of the few target points
+nearest in the embedding (the map says *which region*), the one nearest to where a spatial
+alignment puts the source point (the alignment says *where in it*).
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["fmap_to_pointmap", "pointmap_to_fmap"]
+__all__ = ["fmap_to_pointmap", "guided_pointmap", "pointmap_to_fmap"]
 
 _CHUNK_ENTRIES = 1 << 22  # score entries per block: 32 MB of float64
 
@@ -164,3 +168,71 @@ def pointmap_to_fmap(
                              f"got {mass_tgt.shape}")
         weighted = np.asarray(mass_tgt @ pulled)
     return Pt.T @ weighted
+
+
+def guided_pointmap(
+    emb_src: np.ndarray,
+    emb_tgt: np.ndarray,
+    prior: np.ndarray,
+    points_tgt: np.ndarray,
+    *,
+    candidates: int = 20,
+    workers: int = 1,
+) -> np.ndarray:
+    """Point map from an embedding shortlist and a spatial prior.
+
+    Source point v goes to the target point nearest to ``prior[v]`` in space among the
+    ``candidates`` target points nearest to ``emb_src[v]`` in the embedding.  The embedding
+    is the network's (``X Phi_src[v]`` against ``Phi_tgt``, or the latent coordinates
+    ``Phi Y^+``): consistent, but at K = 30 it localizes only to a region.  The prior is
+    where a spatial matcher (a similarity alignment) puts v: precise within a part, wrong
+    across parts of other proportions.  Together they beat both on generated chairs
+    (``benchmarks/bench_conversion.py``).  ``candidates=1`` is the embedding's nearest
+    neighbour (:func:`fmap_to_pointmap`, ``method="nn"``).
+
+    Parameters
+    ----------
+    emb_src : ndarray, shape (n_src, d)
+        Embedding of the source points to map, in the target's embedding space.
+    emb_tgt : ndarray, shape (n_tgt, d)
+        Embedding of every target point.
+    prior : ndarray, shape (n_src, 3)
+        Spatial prior of each source point in the target's coordinates; a row of NaN
+        means none (that point gets the embedding's nearest neighbour).
+    points_tgt : ndarray, shape (n_tgt, 3)
+        Target point positions, in the coordinates of ``prior``.
+    candidates : int
+        Shortlist length.
+    workers : int
+        Threads for the k-d tree queries.
+
+    Returns
+    -------
+    ndarray of int64, shape (n_src,)
+        Target point (row of ``emb_tgt``) of every source point.
+    """
+    es = np.asarray(emb_src, dtype=float)
+    et = np.asarray(emb_tgt, dtype=float)
+    pr = np.asarray(prior, dtype=float)
+    pt = np.asarray(points_tgt, dtype=float)
+    if es.ndim != 2 or et.ndim != 2 or es.shape[1] != et.shape[1]:
+        raise ValueError(f"emb_src {es.shape} and emb_tgt {et.shape} must be 2-D with the "
+                         "same number of columns")
+    if pr.shape != (es.shape[0], 3):
+        raise ValueError(f"prior must be ({es.shape[0]}, 3), got {pr.shape}")
+    if pt.shape != (et.shape[0], 3):
+        raise ValueError(f"points_tgt must be ({et.shape[0]}, 3), got {pt.shape}")
+    c = int(candidates)
+    if c < 1:
+        raise ValueError(f"candidates must be at least 1, got {candidates}")
+    c = min(c, et.shape[0])
+    if es.shape[0] == 0:
+        return np.empty(0, dtype=np.int64)
+    _, cand = cKDTree(et).query(es, k=c, workers=workers)
+    cand = np.asarray(cand, dtype=np.int64).reshape(es.shape[0], c)
+    has = np.isfinite(pr).all(axis=1)
+    out = cand[:, 0].copy()
+    if has.any():
+        d = np.linalg.norm(pt[cand[has]] - pr[has, None, :], axis=-1)
+        out[has] = cand[has][np.arange(int(has.sum())), d.argmin(axis=1)]
+    return out

@@ -35,8 +35,10 @@ from ..errors import FmapflowError, InputError
 from ..geometry import Shape, load_shape
 from ..geometry.mesh import read_trimesh
 from ..locations import is_url
+from ..log import get_logger
 from ..maps.pairwise import match_shapes
-from ..maps.pointmap import fmap_to_pointmap
+from ..maps.pointmap import fmap_to_pointmap, guided_pointmap
+from ..maps.registry import MATCHERS
 from ..network.mapnet import MapNetwork
 from ..network.refine import latent_pointmap
 from .plainfiles import pair_stem, write_plain_npz, write_pointmap_csv
@@ -142,9 +144,19 @@ def read_network(st: RunStore, *, verify: bool = True) -> MapNetwork:
     )
 
 
+log = get_logger("fmapflow.workflow")
+
 #: Shapes whose matching data :meth:`StoredNetwork.match` keeps (tens of MB each for the
 #: spectral matcher's 100-eigenpair bases on large meshes).
 MATCH_CACHE_SHAPES = 8
+
+#: Point-map conversions of :meth:`StoredNetwork.transfer` (``fmapflow transfer
+#: --conversion``).
+CONVERSIONS = ("auto", "embedding", "guided")
+
+#: Shortlist of :func:`fmapflow.maps.pointmap.guided_pointmap`: 10 and 20 measured alike
+#: on generated chairs (benchmarks/bench_conversion.py).
+GUIDED_CANDIDATES = 20
 
 #: Shapes whose stored basis and vertex ids :meth:`StoredNetwork.basis` keeps (read-only
 #: arrays): the view and the export read each shape's many times (one per pair), and on an
@@ -176,6 +188,7 @@ class StoredNetwork:
         # the matcher's per-shape data of the last shapes matched (see match)
         self._match_cache: OrderedDict = OrderedDict()
         self._basis_cache: OrderedDict = OrderedDict()  # shape id -> (basis, vertex ids)
+        self._warned_guide = False  # "no meshes: embedding alone" is logged once
 
     def __repr__(self) -> str:
         return f"<StoredNetwork {self.path} ({len(self.ids)} shapes)>"
@@ -432,15 +445,27 @@ class StoredNetwork:
             f" except {_id_text(missing)}" if missing.size else "")
         return f"source {shape_id!r}: " + "; ".join(parts) + f"; {usable}"
 
-    def transfer(self, source: str, target: str, vertices) -> np.ndarray:
-        """Image on ``target`` of source vertices through the network's functional map.
+    def transfer(self, source: str, target: str, vertices, *,
+                 conversion: str = "auto") -> np.ndarray:
+        """Image on ``target`` of source vertices through the network's map.
 
-        The image of vertex v is the target vertex whose spectral coordinates are nearest
-        to ``X_st`` applied to v's (:func:`fmapflow.maps.pointmap.fmap_to_pointmap`,
-        ``method="nn"``); in a refined network (``refine_size``), the target vertex whose
-        latent coordinates (the values of the latent functions, ``Phi Y^+``) are nearest
-        to v's, the conversion the refinement itself uses
+        Every point gets an *embedding*: its spectral coordinates carried by ``X_st``
+        against the target's own (:func:`fmapflow.maps.pointmap.fmap_to_pointmap`,
+        ``method="nn"``), or in a refined network (``refine_size``) the values of the
+        latent functions, ``Phi Y^+``, the conversion the refinement itself uses
         (:func:`fmapflow.network.refine.latent_pointmap`).
+
+        * ``conversion="embedding"``: the target vertex nearest in the embedding.
+        * ``conversion="guided"``: of the :data:`GUIDED_CANDIDATES` target vertices
+          nearest in the embedding, the one nearest in space to the image of the run's
+          matcher, a similarity alignment
+          (:func:`fmapflow.maps.pointmap.guided_pointmap`).  It needs the two input
+          meshes.  On generated chairs it lifts the network's point maps above both the
+          embedding's and the matcher's (``benchmarks/bench_conversion.py``).
+        * ``conversion="auto"`` (default): guided for the unrefined runs of a spatial
+          matcher (:attr:`fmapflow.maps.matcher.Matcher.spatial`: rigid, upright) whose
+          meshes can be read, else embedding.  A refined network's latent embedding
+          localizes well by itself and the prior did not help it (SHREC'07).
 
         Parameters
         ----------
@@ -448,6 +473,7 @@ class StoredNetwork:
             Shape ids.
         vertices : array_like of int
             Vertex ids of the source file (0-based, as in the file).
+        conversion : {"auto", "embedding", "guided"}
 
         Returns
         -------
@@ -457,18 +483,70 @@ class StoredNetwork:
         self.network  # noqa: B018 -- an unfinished run fails here, before any look-up
         self.locate(source), self.locate(target)
         rows = self._rows(source, vertices)
-        return self.vertex_ids(target)[self.transfer_rows(source, target, rows)]
+        return self.vertex_ids(target)[self.transfer_rows(source, target, rows,
+                                                          conversion=conversion)]
 
-    def transfer_rows(self, source: str, target: str, rows) -> np.ndarray:
+    def point_conversion(self, conversion: str = "auto") -> str:
+        """The conversion ``conversion`` resolves to in this run: "embedding" or "guided"."""
+        if conversion not in CONVERSIONS:
+            raise InputError(f"unknown point-map conversion {conversion!r}: use one of "
+                             f"{', '.join(CONVERSIONS)}")
+        if conversion != "auto":
+            return conversion
+        matcher = MATCHERS.get(str(self.config.get("matcher")))
+        # a refined network's latent embedding localizes by itself: on SHREC'07 airplane
+        # and fourleg (rigid, refined) the prior cost 1.1 and 1.4 points
+        spatial = matcher is not None and matcher.spatial
+        return "guided" if spatial and not stored_refined(self.config) else "embedding"
+
+    def transfer_rows(self, source: str, target: str, rows, *,
+                      conversion: str = "auto") -> np.ndarray:
         """:meth:`transfer` on stored-basis rows (cleaned-mesh vertex indices) -> rows."""
+        mode = self.point_conversion(conversion)
         bs, bt = self.basis(source), self.basis(target)
         rows = np.asarray(rows, dtype=np.int64)
-        if stored_refined(self.config):
+        refined = stored_refined(self.config)
+        guide = self._guide(source, target, rows, explicit=conversion == "guided") \
+            if mode == "guided" else None
+        if refined:
             net = self.network
             i, j = net.index(str(source)), net.index(str(target))
-            return latent_pointmap(bs.evecs[rows], net.Y_pinv[i], bt.evecs, net.Y_pinv[j])
-        X = self.functional_map(source, target)
-        return fmap_to_pointmap(X, bs.evecs[rows], bt.evecs, method="nn")
+            if guide is None:
+                return latent_pointmap(bs.evecs[rows], net.Y_pinv[i], bt.evecs, net.Y_pinv[j])
+            ks, kt = net.Y_pinv[i].shape[0], net.Y_pinv[j].shape[0]
+            emb_s = np.asarray(bs.evecs[rows][:, :ks], dtype=float) @ net.Y_pinv[i]
+            emb_t = np.asarray(bt.evecs[:, :kt], dtype=float) @ net.Y_pinv[j]
+        else:
+            X = self.functional_map(source, target)
+            if guide is None:
+                return fmap_to_pointmap(X, bs.evecs[rows], bt.evecs, method="nn")
+            emb_s = np.asarray(bs.evecs[rows][:, : X.shape[1]], dtype=float) @ X.T
+            emb_t = np.asarray(bt.evecs[:, : X.shape[0]], dtype=float)
+        prior, points = guide
+        return guided_pointmap(emb_s, emb_t, prior, points, candidates=GUIDED_CANDIDATES)
+
+    def _guide(self, source: str, target: str, rows: np.ndarray, *,
+               explicit: bool) -> tuple[np.ndarray, np.ndarray] | None:
+        """(prior, target vertices) of :func:`guided_pointmap` for source ``rows``: where
+        the run's matcher sends each (NaN: nowhere).  None when a mesh cannot be read and
+        the guided conversion was only the default (then an InputError if ``explicit``)."""
+        try:
+            src, tgt = self.mesh(source, check=True), self.mesh(target, check=True)
+        except InputError as exc:
+            if explicit:
+                raise InputError(f"the guided conversion needs the input meshes: {exc}") \
+                    from None
+            if not self._warned_guide:
+                log.warning("point maps by the embedding alone: %s", exc)
+                self._warned_guide = True
+            return None
+        img = self._match_meshes(src, tgt, source, target, self.vertex_ids(source)[rows])
+        points = np.asarray(tgt.vertices, dtype=float)
+        prior = np.full((rows.size, 3), np.nan)
+        ok = img >= 0
+        if ok.any():
+            prior[ok] = points[tgt.map_vertex_ids(img[ok])]
+        return prior, points
 
     def match(self, source: str, target: str, vertices=None) -> np.ndarray:
         """The run's pairwise matcher alone, no network (``fmapflow match --store``).
@@ -488,18 +566,25 @@ class StoredNetwork:
         ndarray of int64
             Target file vertex id per source vertex (-1: no image).
         """
+        return self._match_meshes(self.mesh(source, check=True), self.mesh(target, check=True),
+                                  source, target, vertices)
+
+    def _match_meshes(self, src: Shape, tgt: Shape, source: str, target: str,
+                      vertices) -> np.ndarray:
         cfg = self.config
         img, _ = match_shapes(
-            self.mesh(source, check=True), self.mesh(target, check=True),
-            matcher=cfg["matcher"], vertices=vertices, samples=int(cfg["samples"]),
+            src, tgt, matcher=cfg["matcher"], vertices=vertices, samples=int(cfg["samples"]),
             seed=int(cfg["seed"]), source_samples=self.samples(source),
             target_samples=self.samples(target), cache=self._match_cache)
         while len(self._match_cache) > MATCH_CACHE_SHAPES:  # least recently added first
             self._match_cache.popitem(last=False)
         return img
 
-    def pointwise_map(self, source: str, target: str) -> np.ndarray:
+    def pointwise_map(self, source: str, target: str, *,
+                      conversion: str = "auto") -> np.ndarray:
         """The dense point map: target file vertex id of every source file vertex.
+
+        ``conversion`` as for :meth:`transfer`.
 
         Returns
         -------
@@ -509,7 +594,7 @@ class StoredNetwork:
         src_ids = self.vertex_ids(source)
         # one entry per vertex of the file, also when its last vertices were cleaned away
         out = np.full(self.file_vertex_count(source), -1, dtype=np.int64)
-        out[src_ids] = self.transfer(source, target, src_ids)
+        out[src_ids] = self.transfer(source, target, src_ids, conversion=conversion)
         return out
 
     # -- fields and plain files (fmapflow export) ------------------------------------------
@@ -584,7 +669,8 @@ class StoredNetwork:
         out[: len(V)] = np.clip(rgb, 0.0, 1.0)
         return out
 
-    def export_pair(self, source: str, target: str, out: str | Path) -> dict[str, Path]:
+    def export_pair(self, source: str, target: str, out: str | Path, *,
+                    conversion: str = "auto") -> dict[str, Path]:
         """Write ``out/maps/<source>__<target>.npz`` and ``.csv``.
 
         The NPZ (plain arrays, ``numpy.load(..., allow_pickle=False)``): ``pointmap``
@@ -592,11 +678,12 @@ class StoredNetwork:
         :meth:`pointwise_map`), ``fmap`` (K, K: :meth:`functional_map`), ``source`` /
         ``target`` (0-d str: the ids) and ``source_vertices`` / ``target_vertices`` (file
         vertex counts).  The CSV: ``source_vertex,target_vertex``, one row per source file
-        vertex.  Returns ``{"npz": path, "csv": path}``.
+        vertex.  ``conversion`` as for :meth:`transfer`.  Returns ``{"npz": path, "csv":
+        path}``.
         """
         source, target = str(source), str(target)
         n_src = self.file_vertex_count(source)
-        pm = self.pointwise_map(source, target)  # one entry per file vertex
+        pm = self.pointwise_map(source, target, conversion=conversion)  # per file vertex
         stem = Path(out) / "maps" / pair_stem(source, target)
         npz = write_plain_npz(stem.with_name(stem.name + ".npz"), {
             "pointmap": pm, "fmap": np.asarray(self.functional_map(source, target)),
