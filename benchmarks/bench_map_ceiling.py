@@ -3,9 +3,11 @@
 For random pairs of a generated collection (``fmapflow generate``, chairs by default) the
 generator's *true* dense correspondence is fitted by least squares in the shapes' reduced
 bases (the kNN graph-Laplacian bases a run computes for these polygon soups, K = 30, 60,
-100), and the fitted map is converted back to a point map by spectral nearest neighbours,
-as ``fmapflow transfer`` converts the network's maps.  That is the best any network of
-K x K functional maps can give with this conversion: its ceiling.  Beside it, on the same
+100), and the fitted map is converted back to a point map by spectral nearest neighbours
+(``fmapflow transfer --conversion embedding``) and by the guided conversion, which picks of
+the 20 nearest the vertex nearest to the rigid matcher's image (``--conversion guided``,
+the default of unrefined rigid runs).  That is the best any network of K x K functional
+maps can give with each conversion: its ceiling.  Beside it, on the same
 pairs and vertices, the rigid matcher's own dense map (``fmapflow match``) and the K = 30
 least-squares fit of the matcher's 60 sample correspondences (what the network is fed).
 
@@ -39,7 +41,7 @@ from fmapflow.geometry import compute_basis, load_shape, sample_vertices  # noqa
 from fmapflow.maps.correspondence import least_squares_map  # noqa: E402
 from fmapflow.maps.functional import point_correspondences  # noqa: E402
 from fmapflow.maps.initial import dense_maps, match_samples, prepare_matching  # noqa: E402
-from fmapflow.maps.pointmap import fmap_to_pointmap  # noqa: E402
+from fmapflow.maps.pointmap import fmap_to_pointmap, guided_pointmap  # noqa: E402
 from fmapflow.synth.chairs import true_correspondence  # noqa: E402
 from fmapflow.synth.collection import load_truth, write_collection  # noqa: E402
 
@@ -77,6 +79,7 @@ def main(argv=None) -> int:
             return cache[sid]
 
         hits: dict[str, list[np.ndarray]] = {f"ceiling K={k}": [] for k in SIZES}
+        hits.update({f"ceiling K={k}, guided": [] for k in SIZES})
         hits.update({"match (dense)": [], "LSQ of 60 matched samples, K=30": []})
         for _ in range(args.pairs):
             a, b = rng.choice(len(ids), 2, replace=False)
@@ -96,14 +99,17 @@ def main(argv=None) -> int:
             def err(pred, rows=rows, img=img, P=P, scale=scale):
                 return np.linalg.norm(P[pred] - P[img[rows]], axis=1) / scale
 
+            md = [S["md"], T["md"]]
+            dense = dense_maps(md, np.array([[0, 1]]), vertices=[rows])[0]
+            prior = np.where((dense >= 0)[:, None], P[np.maximum(dense, 0)], np.nan)
             for k in SIZES:
                 Es, Et = S["evecs"][:, :k], T["evecs"][:, :k]
                 X = np.linalg.lstsq(Es[have], Et[img[have]], rcond=None)[0].T
                 hits[f"ceiling K={k}"].append(err(fmap_to_pointmap(X, Es[rows], Et,
                                                                    method="nn")))
-            md = [S["md"], T["md"]]
-            hits["match (dense)"].append(err(np.maximum(
-                dense_maps(md, np.array([[0, 1]]), vertices=[rows])[0], 0)))
+                hits[f"ceiling K={k}, guided"].append(err(guided_pointmap(
+                    Es[rows] @ X.T, Et, prior, P)))
+            hits["match (dense)"].append(err(np.maximum(dense, 0)))
             m = match_samples(md, np.array([[0, 1]]))[0]
             k0 = cfg.basis_size
             b30 = [replace(x["basis30"], evecs=x["basis30"].evecs[:, :k0],

@@ -18,6 +18,8 @@ Run (2 workers; a finished store in ``--work`` is reused)::
 
     .venv/bin/python benchmarks/bench_shrec07_run.py --work /tmp/shrec-run
     .venv/bin/python benchmarks/bench_shrec07_run.py --run-args "--refine-size 0"
+    .venv/bin/python benchmarks/bench_shrec07_run.py --classes airplane --levels 1 \
+        --conversions auto embedding guided
 
 Writes ``benchmarks/results/shrec07_run.json``.  The data are read in place, never copied.
 """
@@ -70,7 +72,8 @@ def run(folder: Path, store: Path, args) -> float | None:
     return time.perf_counter() - t0
 
 
-def score(store: Path, shapes: dict, n_pairs: int, seed: int) -> dict:
+def score(store: Path, shapes: dict, n_pairs: int, seed: int,
+          conversions=("auto",)) -> dict:
     st = open_store(store)
     groups = st.level1_groups
     g_of = {sid: g for g, mem in enumerate(groups) for sid in mem}
@@ -90,8 +93,11 @@ def score(store: Path, shapes: dict, n_pairs: int, seed: int) -> dict:
             cache[sid] = (mesh, pts_c, geodesic_distances(mesh.vertices, mesh.faces, pts_c))
         return cache[sid]
 
-    errs = {(cat, m): [] for cat in ("same group", "across groups")
-            for m in ("network", "match")}
+    # "network" is `fmapflow transfer` with its default conversion; others by name
+    methods = {("network" if c == "auto" else f"network ({c})"):
+               (lambda a, b, v, c=c: st.transfer(a, b, v, conversion=c)) for c in conversions}
+    methods["match"] = st.match
+    errs = {(cat, m): [] for cat in ("same group", "across groups") for m in methods}
     t0 = time.perf_counter()
     for _cls, ids in sorted(by_class.items()):
         for _ in range(n_pairs):
@@ -99,7 +105,7 @@ def score(store: Path, shapes: dict, n_pairs: int, seed: int) -> dict:
             cat = "same group" if g_of[a] == g_of[b] else "across groups"
             mesh_b, pts_b, rows_b = target_data(b)
             src = np.asarray(shapes[a][1].points)
-            for meth, fn in (("network", st.transfer), ("match", st.match)):
+            for meth, fn in methods.items():
                 pred = np.asarray(fn(a, b, src))
                 ok = pred >= 0
                 pred_c = np.where(ok, mesh_b.map_vertex_ids(np.maximum(pred, 0))
@@ -107,6 +113,7 @@ def score(store: Path, shapes: dict, n_pairs: int, seed: int) -> dict:
                 e = correspondence_errors(pred_c, pts_b, rows_b, mesh_b.area)
                 errs[(cat, meth)].append(np.where(ok, e, np.inf))
     out = {"purity": purity, "groups": [dict(c) for c in counts],
+           "conversion": st.point_conversion(),
            "score_seconds": time.perf_counter() - t0, "accuracy": {}}
     for (cat, meth), es in errs.items():
         if es:
@@ -137,6 +144,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--run-args", default="", help="extra options of `fmapflow run`")
     ap.add_argument("--tag", default="default", help="name of this run in the JSON")
+    ap.add_argument("--conversions", nargs="+", default=["auto"],
+                    choices=("auto", "embedding", "guided"),
+                    help="point-map conversions of `fmapflow transfer` to score")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/shrec07_run.json"))
     args = ap.parse_args(argv)
     root = data_root(args.data)
@@ -146,7 +156,7 @@ def main(argv=None) -> int:
     shapes = link_inputs(root, args.work / "inputs", args.classes)
     store = args.work / f"{args.tag}.zarr"
     seconds = run(args.work / "inputs", store, args)
-    res = score(store, shapes, args.pairs, args.seed)
+    res = score(store, shapes, args.pairs, args.seed, args.conversions)
     res.update({"run_seconds": seconds, "run_args": args.run_args,
                 "command": " ".join(["benchmarks/bench_shrec07_run.py", *(argv or sys.argv[1:])])})
     results = json.loads(args.out.read_text()) if args.out.is_file() else {}

@@ -13,6 +13,9 @@ Usage::
     python benchmarks/output_digests.py --work /tmp/digests --out before.json
     # ... change the code ...
     python benchmarks/output_digests.py --work /tmp/digests2 --check before.json
+    # a reference made before the guided point maps became the default:
+    python benchmarks/output_digests.py --work /tmp/digests2 --check before.json \
+        --transfer-args "--conversion embedding"
 
 ``--check`` exits 1 and lists what differs.  The collection and the planted input are
 rebuilt in ``--work`` by the same generators with the same seeds (their own digests are
@@ -65,7 +68,8 @@ def _tree_sha(folder: Path) -> str:
 
 
 def collection_digests(work: Path, *, count: int, workers: int, pairs: int,
-                       run_args: tuple[str, ...] = ()) -> dict:
+                       run_args: tuple[str, ...] = (),
+                       transfer_args: tuple[str, ...] = ()) -> dict:
     coll = work / "collection"
     store = work / "run.zarr"
     t0 = time.perf_counter()
@@ -91,7 +95,7 @@ def collection_digests(work: Path, *, count: int, workers: int, pairs: int,
         vf = work / "vertices.txt"
         vf.write_text("".join(f"{v}\n" for v in range(n)))
         printed = _fmapflow("transfer", "--store", str(store), "--source", a, "--target", b,
-                            "--vertices-file", str(vf))
+                            "--vertices-file", str(vf), *transfer_args)
         kind = "same group" if g_of[a] == g_of[b] else "across groups"
         out[f"{a}->{b}"] = {"kind": kind, "vertices": n, "sha256": _sha(printed.encode())}
     return {
@@ -129,6 +133,9 @@ def main() -> int:
     ap.add_argument("--out", default=None, help="write the digests as JSON here")
     ap.add_argument("--run-args", default="", help="extra options of `fmapflow run`, e.g. "
                     "'--grouping d2' to compare with a reference made before that default")
+    ap.add_argument("--transfer-args", default="", help="extra options of `fmapflow "
+                    "transfer`, e.g. '--conversion embedding' to compare with a reference "
+                    "made before the guided conversion became the default")
     ap.add_argument("--check", default=None, help="compare against this JSON; exit 1 if not "
                     "identical")
     args = ap.parse_args()
@@ -143,7 +150,9 @@ def main() -> int:
         "planted_solve": planted_digests(work),
         "generated_transfer": collection_digests(work, count=args.count,
                                                  workers=args.workers, pairs=args.pairs,
-                                                 run_args=tuple(shlex.split(args.run_args))),
+                                                 run_args=tuple(shlex.split(args.run_args)),
+                                                 transfer_args=tuple(
+                                                     shlex.split(args.transfer_args))),
     }
     text = json.dumps(res, indent=2)
     print(text)

@@ -82,8 +82,11 @@ def run_main_demo(
         "set_aside": run["set_aside"],
         "stages": run["stages"],
         "accuracy": table,
-        "accuracy_note": "network: X_ij = Y_j^+ Y_i from the store; pairwise (1): the "
-        "least-squares map of the pair's own automatic correspondences (the initial map)",
+        "accuracy_note": "network: X_ij = Y_j^+ Y_i from the store, converted to points as "
+        "`fmapflow transfer` does (guided by the matcher's alignment in rigid runs); network "
+        "(embedding): the same maps by the nearest spectral coordinates alone; pairwise (1): "
+        "the least-squares map of the pair's own automatic correspondences (the initial "
+        "map); match: the matcher's own dense map (`fmapflow match`)",
         "seconds": {"generate": t1 - t0, "run": t2 - t1, "score": t3 - t2},
         "outputs": {"store": str(out / "run.zarr"), "plot": str(out / "accuracy.png"),
                     "collection": str(out / "collection")},

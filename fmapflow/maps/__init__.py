@@ -17,7 +17,7 @@ from .initial import (
     prepare_matching,
 )
 from .matcher import MatchData, Matcher, Requirements
-from .pointmap import fmap_to_pointmap, pointmap_to_fmap
+from .pointmap import fmap_to_pointmap, guided_pointmap, pointmap_to_fmap
 from .probe import AUTO, ProbePolicy, choose_matcher, probe_matchers
 from .registry import (
     MATCHERS,
@@ -37,6 +37,7 @@ __all__ = [
     "align_upright",
     "align_upright_pairs",
     "fmap_to_pointmap",
+    "guided_pointmap",
     "functional_correspondences",
     "least_squares_map",
     "normalize_correspondences",

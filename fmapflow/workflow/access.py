@@ -35,11 +35,12 @@ def open_network(store: str | Path | RunStore, *, verify: bool = True) -> MapNet
 
 
 def transfer_vertices(
-    store: str | Path | RunStore, source: str, target: str, vertices
+    store: str | Path | RunStore, source: str, target: str, vertices, *,
+    conversion: str = "auto",
 ) -> np.ndarray:
-    """``open_store(store).transfer(source, target, vertices)``: target file vertex ids of
-    source file vertices through the network (:meth:`StoredNetwork.transfer`)."""
-    return StoredNetwork(store).transfer(source, target, vertices)
+    """``open_store(store).transfer(source, target, vertices, conversion=...)``: target file
+    vertex ids of source file vertices through the network (:meth:`StoredNetwork.transfer`)."""
+    return StoredNetwork(store).transfer(source, target, vertices, conversion=conversion)
 
 
 def task_nodes(st: RunStore) -> dict[str, list[str]]:

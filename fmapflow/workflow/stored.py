@@ -38,9 +38,9 @@ from ..locations import is_url
 from ..log import get_logger
 from ..maps.pairwise import match_shapes
 from ..maps.pointmap import fmap_to_pointmap, guided_pointmap
-from ..maps.registry import MATCHERS
 from ..network.mapnet import MapNetwork
 from ..network.refine import latent_pointmap
+from .conversion import GUIDED_CANDIDATES, alignment_prior, network_embeddings, resolve_conversion
 from .plainfiles import pair_stem, write_plain_npz, write_pointmap_csv
 from .schema import APP_CACHE, level_path, network_path
 from .store import RunStore
@@ -149,14 +149,6 @@ log = get_logger("fmapflow.workflow")
 #: Shapes whose matching data :meth:`StoredNetwork.match` keeps (tens of MB each for the
 #: spectral matcher's 100-eigenpair bases on large meshes).
 MATCH_CACHE_SHAPES = 8
-
-#: Point-map conversions of :meth:`StoredNetwork.transfer` (``fmapflow transfer
-#: --conversion``).
-CONVERSIONS = ("auto", "embedding", "guided")
-
-#: Shortlist of :func:`fmapflow.maps.pointmap.guided_pointmap`: 10 and 20 measured alike
-#: on generated chairs (benchmarks/bench_conversion.py).
-GUIDED_CANDIDATES = 20
 
 #: Shapes whose stored basis and vertex ids :meth:`StoredNetwork.basis` keeps (read-only
 #: arrays): the view and the export read each shape's many times (one per pair), and on an
@@ -449,23 +441,13 @@ class StoredNetwork:
                  conversion: str = "auto") -> np.ndarray:
         """Image on ``target`` of source vertices through the network's map.
 
-        Every point gets an *embedding*: its spectral coordinates carried by ``X_st``
-        against the target's own (:func:`fmapflow.maps.pointmap.fmap_to_pointmap`,
-        ``method="nn"``), or in a refined network (``refine_size``) the values of the
-        latent functions, ``Phi Y^+``, the conversion the refinement itself uses
-        (:func:`fmapflow.network.refine.latent_pointmap`).
-
-        * ``conversion="embedding"``: the target vertex nearest in the embedding.
-        * ``conversion="guided"``: of the :data:`GUIDED_CANDIDATES` target vertices
-          nearest in the embedding, the one nearest in space to the image of the run's
-          matcher, a similarity alignment
-          (:func:`fmapflow.maps.pointmap.guided_pointmap`).  It needs the two input
-          meshes.  On generated chairs it lifts the network's point maps above both the
-          embedding's and the matcher's (``benchmarks/bench_conversion.py``).
-        * ``conversion="auto"`` (default): guided for the unrefined runs of a spatial
-          matcher (:attr:`fmapflow.maps.matcher.Matcher.spatial`: rigid, upright) whose
-          meshes can be read, else embedding.  A refined network's latent embedding
-          localizes well by itself and the prior did not help it (SHREC'07).
+        ``conversion`` (:mod:`fmapflow.workflow.conversion`): ``"embedding"``, the target
+        vertex nearest in the network's embedding (spectral coordinates carried by
+        ``X_st``, or in a refined network the latent coordinates ``Phi Y^+``);
+        ``"guided"``, of the 20 nearest in it the one nearest in space to the image of
+        the run's matcher (needs the input meshes); ``"auto"`` (default), guided for the
+        unrefined runs of the rigid and upright matchers whose meshes can be read, else
+        embedding.
 
         Parameters
         ----------
@@ -488,16 +470,7 @@ class StoredNetwork:
 
     def point_conversion(self, conversion: str = "auto") -> str:
         """The conversion ``conversion`` resolves to in this run: "embedding" or "guided"."""
-        if conversion not in CONVERSIONS:
-            raise InputError(f"unknown point-map conversion {conversion!r}: use one of "
-                             f"{', '.join(CONVERSIONS)}")
-        if conversion != "auto":
-            return conversion
-        matcher = MATCHERS.get(str(self.config.get("matcher")))
-        # a refined network's latent embedding localizes by itself: on SHREC'07 airplane
-        # and fourleg (rigid, refined) the prior cost 1.1 and 1.4 points
-        spatial = matcher is not None and matcher.spatial
-        return "guided" if spatial and not stored_refined(self.config) else "embedding"
+        return resolve_conversion(self.config, conversion)
 
     def transfer_rows(self, source: str, target: str, rows, *,
                       conversion: str = "auto") -> np.ndarray:
@@ -505,31 +478,25 @@ class StoredNetwork:
         mode = self.point_conversion(conversion)
         bs, bt = self.basis(source), self.basis(target)
         rows = np.asarray(rows, dtype=np.int64)
-        refined = stored_refined(self.config)
         guide = self._guide(source, target, rows, explicit=conversion == "guided") \
-            if mode == "guided" else None
-        if refined:
+            if mode == "guided" and rows.size else None
+        if stored_refined(self.config):
             net = self.network
-            i, j = net.index(str(source)), net.index(str(target))
+            Ai, Aj = net.Y_pinv[net.index(str(source))], net.Y_pinv[net.index(str(target))]
             if guide is None:
-                return latent_pointmap(bs.evecs[rows], net.Y_pinv[i], bt.evecs, net.Y_pinv[j])
-            ks, kt = net.Y_pinv[i].shape[0], net.Y_pinv[j].shape[0]
-            emb_s = np.asarray(bs.evecs[rows][:, :ks], dtype=float) @ net.Y_pinv[i]
-            emb_t = np.asarray(bt.evecs[:, :kt], dtype=float) @ net.Y_pinv[j]
+                return latent_pointmap(bs.evecs[rows], Ai, bt.evecs, Aj)
+            emb = network_embeddings(bs.evecs[rows], bt.evecs, Y_pinv_src=Ai, Y_pinv_tgt=Aj)
         else:
             X = self.functional_map(source, target)
             if guide is None:
                 return fmap_to_pointmap(X, bs.evecs[rows], bt.evecs, method="nn")
-            emb_s = np.asarray(bs.evecs[rows][:, : X.shape[1]], dtype=float) @ X.T
-            emb_t = np.asarray(bt.evecs[:, : X.shape[0]], dtype=float)
-        prior, points = guide
-        return guided_pointmap(emb_s, emb_t, prior, points, candidates=GUIDED_CANDIDATES)
+            emb = network_embeddings(bs.evecs[rows], bt.evecs, X=X)
+        return guided_pointmap(*emb, *guide, candidates=GUIDED_CANDIDATES)
 
     def _guide(self, source: str, target: str, rows: np.ndarray, *,
                explicit: bool) -> tuple[np.ndarray, np.ndarray] | None:
-        """(prior, target vertices) of :func:`guided_pointmap` for source ``rows``: where
-        the run's matcher sends each (NaN: nowhere).  None when a mesh cannot be read and
-        the guided conversion was only the default (then an InputError if ``explicit``)."""
+        """(prior, target vertices) of the guided conversion for source ``rows``; None
+        when a mesh cannot be read and guided was only the default (else InputError)."""
         try:
             src, tgt = self.mesh(source, check=True), self.mesh(target, check=True)
         except InputError as exc:
@@ -540,13 +507,8 @@ class StoredNetwork:
                 log.warning("point maps by the embedding alone: %s", exc)
                 self._warned_guide = True
             return None
-        img = self._match_meshes(src, tgt, source, target, self.vertex_ids(source)[rows])
-        points = np.asarray(tgt.vertices, dtype=float)
-        prior = np.full((rows.size, 3), np.nan)
-        ok = img >= 0
-        if ok.any():
-            prior[ok] = points[tgt.map_vertex_ids(img[ok])]
-        return prior, points
+        return alignment_prior(tgt, self._match_meshes(src, tgt, source, target,
+                                                       self.vertex_ids(source)[rows]))
 
     def match(self, source: str, target: str, vertices=None) -> np.ndarray:
         """The run's pairwise matcher alone, no network (``fmapflow match --store``).

@@ -1,0 +1,129 @@
+"""Benchmark: point maps of the network by embedding alone against guided by the alignment.
+
+Generated chairs (``fmapflow generate``; several seeds, two and three levels) are run with
+the defaults (rigid matcher, unrefined above one level) and scored against the
+generator's ground truth (``fmapflow.demos.score.score_generated``: random pairs within a
+level-1 group and across groups, Euclidean error / sqrt(target area)).  Columns, all on
+the same pairs and vertices:
+
+* ``network``: ``fmapflow transfer`` with its default conversion, guided here: of the 20
+  target vertices nearest in the network's spectral embedding, the one nearest to the
+  rigid matcher's image (:func:`fmapflow.maps.pointmap.guided_pointmap`);
+* ``network (embedding)``: the nearest in the embedding alone (the conversion before);
+* ``match``: the rigid matcher alone (``fmapflow match``), the network's input;
+* ``pairwise (1)``: the least-squares map of the pair's own 60 matched samples.
+
+It also times one pair's dense map (every source vertex) by each conversion.
+
+Usage (one store per collection in ``--work``, reused when finished)::
+
+    taskset -c 1 .venv/bin/python benchmarks/bench_conversion.py --work /tmp/fmf-conv \\
+        --case 120:2:0 --case 120:2:7 --case 240:3:11
+
+Writes ``benchmarks/results/conversion.json``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from fmapflow import open_store  # noqa: E402
+from fmapflow.demos.score import score_generated  # noqa: E402
+
+METHODS = ("network", "network (embedding)", "match", "pairwise (1)")
+
+
+def build(work: Path, count: int, levels: int, seed: int, group_size: int) -> Path:
+    """Generate the collection and run it (skipped when the store is finished)."""
+    exe = Path(sys.executable).with_name("fmapflow")
+    coll = work / f"chairs_{count}_s{seed}"
+    store = work / f"chairs_{count}_s{seed}_l{levels}.zarr"
+    if not (coll / "manifest.json").is_file():
+        subprocess.run([str(exe), "-q", "generate", "--count", str(count), "--seed", str(seed),
+                        "--out", str(coll)], check=True)
+    done = subprocess.run([str(exe), "-q", "status", "--store", str(store)],
+                          capture_output=True).returncode == 0
+    if not done:
+        subprocess.run([str(exe), "-q", "run", "--input", str(coll / "shapes"), "--store",
+                        str(store), "--levels", str(levels), "--group-size", str(group_size),
+                        "--workers", "1"], check=True)
+    return store
+
+
+def pair_seconds(store: Path, repeats: int = 3) -> dict[str, float]:
+    """Median wall time of one pair's dense map (all source vertices) per conversion."""
+    st = open_store(store)
+    a, b = st.ids[0], st.ids[-1]
+    st.pointwise_map(a, b)  # warm the caches (bases, matcher data)
+    out = {}
+    for conv in ("embedding", "guided"):
+        t = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            st.pointwise_map(a, b, conversion=conv)
+            t.append(time.perf_counter() - t0)
+        out[conv] = float(np.median(t))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--work", type=Path, default=Path("/tmp/fmapflow-conversion"))
+    ap.add_argument("--case", action="append", default=None, metavar="COUNT:LEVELS:SEED",
+                    help="a generated collection and its depth (repeatable; default "
+                    "120:2:0, 120:2:7 and 240:3:11)")
+    ap.add_argument("--group-size", type=int, default=30)
+    ap.add_argument("--pairs", type=int, default=100, help="random pairs per category")
+    ap.add_argument("--vertices", type=int, default=200)
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/conversion.json"))
+    args = ap.parse_args(argv)
+    cases = args.case or ["120:2:0", "120:2:7", "240:3:11"]
+    args.work.mkdir(parents=True, exist_ok=True)
+    results: dict = {"benchmark": "conversion", "pairs": args.pairs,
+                     "vertices": args.vertices, "cases": {}}
+    for case in cases:
+        count, levels, seed = (int(x) for x in case.split(":"))
+        gs = args.group_size if levels < 3 else min(args.group_size, 20)
+        store = build(args.work, count, levels, seed, gs)
+        acc = score_generated(store, args.work / f"chairs_{count}_s{seed}" / "truth",
+                              n_pairs=args.pairs, n_vertices=args.vertices, seed=0)
+        row: dict = {"count": count, "levels": levels, "seed": seed, "group_size": gs,
+                     "conversion": open_store(store).point_conversion(), "accuracy": {}}
+        print(f"{count} chairs, seed {seed}, {levels} levels (conversion "
+              f"{row['conversion']}):")
+        for cat, ms in acc.items():
+            row["accuracy"][cat] = {m: {k: ms[m][k] for k in ("within_0.05", "within_0.10",
+                                                                "median")}
+                                    for m in METHODS if m in ms}
+            net, emb, match = (ms[m]["within_0.10"] for m in METHODS[:3])
+            row["accuracy"][cat]["network - match"] = net - match
+            row["accuracy"][cat]["network - embedding"] = net - emb
+            print(f"  {cat:14s} " + "  ".join(f"{m} {ms[m]['within_0.10']:.3f}/"
+                                              f"{ms[m]['within_0.05']:.3f}"
+                                              for m in METHODS if m in ms)
+                  + f"   (within 0.10/0.05; network - match {net - match:+.3f})")
+        row["pair_seconds"] = pair_seconds(store)
+        ps = row["pair_seconds"]
+        print(f"  one dense pair map: embedding {ps['embedding']:.3f} s, guided "
+              f"{ps['guided']:.3f} s (x{ps['guided'] / ps['embedding']:.1f})")
+        results["cases"][case] = row
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=1))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
