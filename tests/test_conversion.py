@@ -18,20 +18,30 @@ from fmapflow.workflow.conversion import (
 
 
 @pytest.mark.parametrize(("matcher", "refine", "expect"), [
-    ("rigid", 0, "guided"),
-    ("upright", 0, "guided"),
-    ("rigid", 60, "embedding"),      # a refined latent embedding converts alone
+    ("rigid", 0, "deformed"),
+    ("upright", 0, "deformed"),
+    ("rigid", 60, "deformed"),
     ("spectral", 0, "embedding"),    # an intrinsic matcher's map is no spatial prior
     ("spectral", 60, "embedding"),
     ("some-plugin", 0, "embedding"),  # unknown here: no prior assumed
+    ("rigid", None, "deformed"),
 ])
 def test_auto_follows_the_matcher_and_the_refinement(matcher, refine, expect):
     cfg = {"matcher": matcher, "basis_size": 30, "refine_size": refine}
     assert resolve_conversion(cfg) == expect
-    for explicit in ("embedding", "guided"):
+    for explicit in ("embedding", "guided", "deformed"):
         assert resolve_conversion(cfg, explicit) == explicit
     with pytest.raises(InputError, match="unknown point-map conversion 'nearest'"):
         resolve_conversion(cfg, "nearest")
+
+
+def test_auto_leaves_runs_on_user_correspondences_to_the_embedding():
+    # the user's correspondences replaced the matcher's: its alignment is no prior
+    cfg = {"matcher": "rigid", "basis_size": 30, "refine_size": 0,
+           "correspondences": "pairs.csv"}
+    assert resolve_conversion(cfg) == "embedding"
+    assert resolve_conversion(cfg, "guided") == "guided"
+    assert resolve_conversion({"matcher": "rigid", "basis_size": 30}) == "deformed"
 
 
 def test_embeddings_are_the_networks_coordinates():

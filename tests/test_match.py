@@ -108,7 +108,9 @@ def test_repeated_matches_reuse_the_prepared_shapes(run, monkeypatch):
 
     monkeypatch.setattr(pairwise, "prepare_matching", counting)
     monkeypatch.setattr(stored, "MATCH_CACHE_SHAPES", 3)
+    limit = stored.match_cache_limit(st.config["matcher"])
+    assert limit in (3, 24)  # 24: a matcher without an eigenbasis (small data)
     for (a, b), ref in fresh.items():
         np.testing.assert_array_equal(st.match(a, b, [0, 7, 30]), ref)
-        assert len(st._match_cache) <= 3
+        assert len(st._match_cache) <= limit
     assert len(calls) < 2 * len(fresh)  # reused, not prepared twice per call

@@ -3,10 +3,11 @@
 * every array of a finished two-level run carries the dimension names of the schema and
   every node opens as an ``xarray`` Dataset;
 * the API's maps are the network's: ``functional_map = Y_t^+ Y_s``, ``transfer`` is the
-  nearest neighbour of the mapped spectral coordinates (``conversion="embedding"``) or,
-  by default in this rigid run, of the 20 nearest the one nearest to the matcher's image
-  (``"guided"``), which maps better; ``pointwise_map`` agrees with it, the CLI prints
-  the same ids; without its meshes the default falls back to the embedding;
+  nearest neighbour of the mapped spectral coordinates (``conversion="embedding"``) or
+  of the 20 nearest the one nearest to the matcher's alignment (``"guided"``), and by
+  default in this rigid run (``"deformed"``) the images do not depend on the vertices
+  asked with them and map better than the embedding; ``pointwise_map`` agrees, the CLI
+  prints the same ids; without its meshes the default falls back to the embedding;
 * the stored basis is mass-orthonormal where the basis lives on the vertices only;
 * stores of format version 1 (no mass, no dimension names) still read;
 * the writers refuse arrays the schema does not know, or of the wrong dtype.
@@ -24,6 +25,7 @@ import zarr
 import fmapflow
 from fmapflow.config import Config
 from fmapflow.errors import InputError
+from fmapflow.maps.pairwise import align_shapes
 from fmapflow.synth.collection import write_collection
 from fmapflow.workflow import schema
 from fmapflow.workflow.run import connect, run_collection
@@ -116,29 +118,44 @@ def test_functional_map_and_transfer_are_the_networks(run):
     dense = st.pointwise_map(a, b, conversion="embedding")
     np.testing.assert_array_equal(dense[verts], got)
     assert (dense[vids_a] >= 0).all()
-    # guided (this run's default): of the 20 nearest rows, the one nearest in space to
-    # where the run's matcher sends the vertex
-    assert st.point_conversion() == "guided" and st.point_conversion("embedding") == "embedding"
+    # guided: of the 20 nearest rows, the one nearest in space to where the run's matcher
+    # sends the vertex
+    assert st.point_conversion() == "deformed"
+    assert st.point_conversion("embedding") == "embedding"
     short = np.argsort(d, axis=1)[:, :20]
-    mesh_b = st.mesh(b)
-    prior = mesh_b.vertices[mesh_b.map_vertex_ids(st.match(a, b, verts))]
+    mesh_a, mesh_b = st.mesh(a), st.mesh(b)
+    prior = align_shapes(mesh_a, mesh_b, matcher=st.config["matcher"], vertices=verts,
+                         samples=st.config["samples"], seed=st.config["seed"],
+                         source_samples=st.samples(a), target_samples=st.samples(b))
+    # the alignment is the matcher's: its nearest target vertices are `fmapflow match`
+    near = np.linalg.norm(mesh_b.vertices[None] - prior[:, None], axis=-1).argmin(axis=1)
+    np.testing.assert_array_equal(mesh_b.source_vertex_ids[near]
+                                  if mesh_b.source_vertex_ids is not None else near,
+                                  st.match(a, b, verts))
     pick = np.linalg.norm(mesh_b.vertices[short] - prior[:, None], axis=-1).argmin(axis=1)
-    guided = st.transfer(a, b, verts)
+    guided = st.transfer(a, b, verts, conversion="guided")
     np.testing.assert_array_equal(guided, vids_b[short[np.arange(len(verts)), pick]])
-    np.testing.assert_array_equal(st.pointwise_map(a, b)[verts], guided)
+    np.testing.assert_array_equal(st.pointwise_map(a, b, conversion="guided")[verts], guided)
+    # the default (deformed): an image does not depend on the vertices asked with it
+    deformed = st.transfer(a, b, verts)
+    np.testing.assert_array_equal(deformed, st.transfer(a, b, verts, conversion="deformed"))
+    np.testing.assert_array_equal(st.pointwise_map(a, b)[verts], deformed)
+    np.testing.assert_array_equal(st.transfer(a, b, verts[::-3]), deformed[::-3])
     with pytest.raises(InputError, match="conversion"):
         st.transfer(a, b, verts, conversion="bogus")
 
 
 def test_guided_point_maps_beat_the_embedding_alone(run):
-    # measured on this run (8 chairs, K = 12): within 0.10, same group .856 against .810,
-    # across groups .775 against .659
+    # measured on this run (8 chairs, K = 12), within 0.10 (same group / across groups):
+    # deformed (the default) .874 / .771, guided .855 / .775, embedding .810 / .659
     from fmapflow.demos.score import score_generated
 
-    res = score_generated(run, run.parent / "coll" / "truth", n_pairs=20, n_vertices=200)
+    res = score_generated(run, run.parent / "coll" / "truth", n_pairs=20, n_vertices=200,
+                          conversions=("guided",))
     for cat in ("same group", "across groups"):
-        acc = res[cat]
-        assert acc["network"]["within_0.10"] >= acc["network (embedding)"]["within_0.10"] + 0.03
+        acc = {m: v["within_0.10"] for m, v in res[cat].items()}
+        assert acc["network (guided)"] >= acc["network (embedding)"] + 0.03
+        assert acc["network"] >= acc["network (embedding)"] + 0.03
 
 
 def test_without_meshes_point_maps_fall_back_to_the_embedding(run, monkeypatch, caplog):
@@ -153,9 +170,16 @@ def test_without_meshes_point_maps_fall_back_to_the_embedding(run, monkeypatch, 
     monkeypatch.setattr(st, "mesh", gone)
     with caplog.at_level("WARNING", logger="fmapflow"):
         np.testing.assert_array_equal(st.transfer(a, b, verts), emb)
+        warned = len(caplog.records)
+        np.testing.assert_array_equal(st.transfer(a, b, verts), emb)
+    # one warning per unreadable shape, not per pair; every fallback counted
+    assert warned == 2 and len(caplog.records) == 2 and st.conversion_fallbacks == 2
     assert "embedding alone" in caplog.text and "no such file" in caplog.text
+    assert set(st.unreadable) == {a, b}
     with pytest.raises(InputError, match="guided conversion needs the input meshes"):
         st.transfer(a, b, verts, conversion="guided")
+    with pytest.raises(InputError, match="deformed conversion needs the input meshes"):
+        st.transfer(a, b, verts, conversion="deformed")
 
 
 def test_the_cli_prints_the_api_ids(run, capsys):
@@ -238,3 +262,58 @@ def test_writers_refuse_what_the_schema_does_not_know(run, tmp_path):
                       {**good, "Y": np.zeros((2, 3, 4), np.float32)}, {})
     with pytest.raises(ValueError, match="missing arrays"):
         st.write_node("network/9", schema.NETWORK, {"members": np.arange(2)}, {})
+
+
+def test_guided_point_maps_keep_file_ids_and_rows_apart(tmp_path):
+    # meshes whose file vertex 0 is unreferenced (cleaning drops it): file ids are rows + 1,
+    # so a mix-up of the two index spaces in the guided conversion would show
+    import trimesh
+
+    folder = tmp_path / "shapes"
+    folder.mkdir()
+    rng = np.random.default_rng(4)
+    for k in range(4):
+        m = trimesh.creation.icosphere(subdivisions=2)
+        v = np.vstack([[[9.0, 9.0, 9.0]], m.vertices * (1.0 + 0.3 * rng.random(3))])
+        trimesh.Trimesh(v, m.faces + 1, process=False).export(folder / f"s{k}.off")
+    store = tmp_path / "run.zarr"
+    with connect(workers=1, dashboard=None) as client:
+        run_collection(folder, store, client=client,
+                       config=Config(levels=1, matcher="rigid", basis_size=10, samples=30,
+                                     refine_size=0))
+    st = fmapflow.open_store(store)
+    assert st.point_conversion() == "deformed"
+    a, b = "s0", "s2"
+    vids_a, vids_b = st.vertex_ids(a), st.vertex_ids(b)
+    assert vids_a[0] == 1 and vids_b[0] == 1
+    verts = vids_a[::7]
+    rows = verts - 1
+    X = st.functional_map(a, b)
+    emb = st.basis(a).evecs[rows] @ X.T
+    short = np.argsort(((emb[:, None] - st.basis(b).evecs[None]) ** 2).sum(-1), axis=1)[:, :20]
+    mesh_a, mesh_b = st.mesh(a), st.mesh(b)
+    prior = align_shapes(mesh_a, mesh_b, matcher="rigid", vertices=verts,
+                         samples=st.config["samples"], seed=st.config["seed"],
+                         source_samples=st.samples(a), target_samples=st.samples(b))
+    pick = np.linalg.norm(mesh_b.vertices[short] - prior[:, None], axis=-1).argmin(axis=1)
+    np.testing.assert_array_equal(st.transfer(a, b, verts, conversion="guided"),
+                                  short[np.arange(len(verts)), pick] + 1)
+    with pytest.raises(InputError, match="removed"):
+        st.transfer(a, b, [0])
+
+
+def test_a_pair_the_matcher_refuses_falls_back_to_the_embedding(run, monkeypatch, caplog):
+    st = fmapflow.open_store(run)
+    a, b = st.ids[1], st.ids[2]
+    verts = st.vertex_ids(a)[:25]
+    emb = st.transfer(a, b, verts, conversion="embedding")
+
+    def refuse(*args, **kwargs):
+        raise InputError("no alignment of this pair")
+
+    monkeypatch.setattr(st, "_match_meshes", refuse)
+    with caplog.at_level("WARNING", logger="fmapflow"):
+        np.testing.assert_array_equal(st.transfer(a, b, verts), emb)
+    assert "no alignment of this pair" in caplog.text and st.conversion_fallbacks == 1
+    with pytest.raises(InputError, match="no alignment"):
+        st.transfer(a, b, verts, conversion="deformed")

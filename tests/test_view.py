@@ -177,7 +177,8 @@ def test_page_renders_and_a_click_marks_the_images(browser, run, tmp_path, capsy
             marker: v.box.dataset.marker, visible: v.marker.visible,
             xyz: v.marker.position.toArray()}))""")
         for t, (tid, m) in enumerate(zip(ids, markers, strict=True)):
-            expect = vertex if t == src else int(st.transfer(ids[src], tid, [vertex])[0])
+            expect = vertex if t == src else int(st.transfer(ids[src], tid, [vertex],
+                                                             conversion="guided")[0])
             assert m["visible"] and int(m["marker"]) == int(picked["images"][tid]) == expect
             mesh = st.mesh(tid)
             row = int(np.flatnonzero(st.vertex_ids(tid) == expect)[0])

@@ -489,12 +489,9 @@ def test_refined_run_is_exactly_consistent_and_maps_well(client, chairs, finishe
     assert summary["finished"]
     st = open_store(store)
     assert st.config["refine_size"] == 30
-    # a refined network's latent embedding converts alone (the alignment prior did not
-    # help it on SHREC'07); the unrefined run of the same matcher is guided
-    assert st.point_conversion() == "embedding"
-    assert open_store(finished[0]).point_conversion() == (
-        "guided" if open_store(finished[0]).config["matcher"] in ("rigid", "upright")
-        else "embedding")
+    # rigid and upright runs, refined or not, convert with the matcher's alignment
+    assert st.config["matcher"] in ("rigid", "upright")  # auto's choice here
+    assert st.point_conversion() == "deformed"
     net = st.network
     assert net.Y.shape[1:] == (30, 30) and net.latent_dim == 30
     g1 = RunStore(store).marker("levels/1/0")["summary"]

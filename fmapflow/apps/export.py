@@ -24,7 +24,9 @@ with ``numpy.load(path, allow_pickle=False)``):
 ``transfer.png``
     the template and up to 8 exported shapes coloured by the carried field.
 ``export.json``
-    what was written (pairs, shapes, template, files, the size estimate).
+    what was written (pairs, shapes, template, files, the size estimate), the point-map
+    ``conversion`` used and ``conversion_fallbacks`` (pairs mapped by the embedding alone
+    because a mesh could not be read).
 
 Selections: explicit pairs, every shape to one (``to``), or every ordered pair
 (``all_pairs``, refused above :data:`ALL_CONFIRM_BYTES` of estimated output without
@@ -264,13 +266,14 @@ def export_run(store, out, *, pairs=None, to: str | None = None, all_pairs: bool
         The shape whose colour field is carried (default: the first exported shape).
     coseg : path, optional
         A ``fmapflow coseg --out`` folder: also ``meshes/<id>.coseg.ply``.
-    conversion : {"auto", "embedding", "guided"}
+    conversion : {"auto", "embedding", "guided", "deformed"}
         How the point maps are taken from the network
         (:meth:`fmapflow.workflow.stored.StoredNetwork.transfer`); ``export.json`` records
         the one used.
     """
     st = _store(store)
     used = st.point_conversion(conversion)
+    fallbacks = st.conversion_fallbacks
     sel = select_pairs(st, pairs=pairs, to=to, all_pairs=all_pairs)
     if shapes == "all" or (isinstance(shapes, Sequence) and list(shapes) == ["all"]):
         shapes = [str(s) for s in st.network.shape_ids]
@@ -333,6 +336,7 @@ def export_run(store, out, *, pairs=None, to: str | None = None, all_pairs: bool
         "ply": [str(p) for p in written_ply], "coseg_ply": [str(p) for p in written_seg],
         **({"part_names": cdoc["part_names"]} if "part_names" in cdoc else {}),
         "figure": str(figure), "estimate_bytes": est, "conversion": used,
+        "conversion_fallbacks": st.conversion_fallbacks - fallbacks,
         "formula": "f_t = Phi_t X_st Phi_s^+ f_s, Phi_s^+ = Phi_s^T diag(mass)",
     }
     (out / "export.json").write_text(json.dumps(doc, indent=2))

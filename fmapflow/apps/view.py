@@ -175,7 +175,8 @@ def _points(V: np.ndarray, vid: np.ndarray, file_ids) -> dict[str, list[float]]:
 
 
 def build_view(store, out, *, coseg=None, template: str | None = None, max_shapes: int = 24,
-               pickable: int = 300, max_faces: int = MAX_FACES, seed: int = 0) -> dict:
+               pickable: int = 300, max_faces: int = MAX_FACES, seed: int = 0,
+               conversion: str = "guided") -> dict:
     """Write ``out/index.html`` (the page, module docstring) and ``out/view.json`` (what it
     shows); returns that dict.
 
@@ -195,6 +196,12 @@ def build_view(store, out, *, coseg=None, template: str | None = None, max_shape
         Farthest-point vertices per shown shape whose images are precomputed.
     max_faces : int
         Faces a viewer draws at most (larger meshes are decimated for display).
+    seed : int
+        Seed of the shape and vertex choices.
+    conversion : str
+        Point-map conversion of the images (:mod:`fmapflow.workflow.conversion`): the
+        default "guided" costs ~0.02 s per pair, "deformed" (``fmapflow transfer``'s
+        default for rigid runs) ~0.2 s, too slow for the 552 pairs of 24 viewers.
     """
     t0 = time.perf_counter()
     st = _store(store)
@@ -245,7 +252,8 @@ def build_view(store, out, *, coseg=None, template: str | None = None, max_shape
         for t_doc in shapes:
             t = t_doc["id"]
             img = (s_doc["pick"] if t == s_doc["id"] else
-                   [int(v) for v in st.transfer(s_doc["id"], t, s_doc["pick"])])
+                   [int(v) for v in st.transfer(s_doc["id"], t, s_doc["pick"],
+                                                conversion=conversion)])
             s_doc["images"][t] = img
     for t_doc in shapes:
         needed = [v for s_doc in shapes for v in s_doc["images"][t_doc["id"]]]

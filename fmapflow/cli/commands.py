@@ -231,7 +231,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _cmd_view(args: argparse.Namespace) -> int:
     res = build_view(_opened(args), args.out, coseg=args.coseg, template=args.template,
                      max_shapes=args.max_shapes, pickable=args.pickable,
-                     max_faces=args.max_faces)
+                     max_faces=args.max_faces, conversion=args.conversion)
     print(Path(res["page"]).resolve().as_uri(), flush=True)
     if args.serve:
         serve(args.out, port=args.port,

@@ -11,6 +11,7 @@ from ..apps.explore import LATENT_CHOICES
 from ..config import GROUPINGS, INITIAL_MAPS, LATENT_GRAPHS, LATENT_RANKS
 from ..log import get_logger
 from ..maps.registry import MATCHERS
+from ..workflow.conversion import CONVERSIONS
 from .commands import (
     _D,
     _cmd_coseg,
@@ -283,11 +284,12 @@ def _add_status(sub) -> None:
 _CONVERSION_HELP = (
     "how point maps are taken from the network: embedding = the target vertex nearest in "
     "the network's spectral (or latent) coordinates; guided = of the 20 nearest in them, "
-    "the one nearest to where the run's matcher puts the point (needs the input meshes); "
-    "auto (default) = guided for unrefined runs of the rigid and upright matchers, whose "
-    "alignment places points within a part (generated chairs: above both the embedding "
-    "and `fmapflow match`), else embedding")
-
+    "the one nearest to where the run's matcher's alignment puts the point (needs the input "
+    "meshes); deformed = guided, the alignment first bent onto the target within the "
+    "network's shortlists (0.1-0.3 s more per pair); auto (default) = deformed for runs of "
+    "the rigid and upright matchers without user correspondences, else embedding. Within "
+    "0.10 on generated chairs deformed beat the embedding by 1.1-2.5 points and `fmapflow "
+    "match` by 0.4-2.8; on SHREC'07 airplane and fourleg the embedding by 0.3-5.0")
 
 
 def _add_transfer(sub) -> None:
@@ -296,14 +298,15 @@ def _add_transfer(sub) -> None:
         "transfer", help="map vertices of one shape to another through the network",
         description="Print, one per line, the target vertex id (0-based, as in the target "
         "file) of every given source vertex, through the network's functional map "
-        "X = Y_target^+ Y_source (works across groups and levels).",
+        "X = Y_target^+ Y_source (works across groups and levels), converted to points as "
+        "--conversion says.",
     )
     x.add_argument("--store", required=True, help="a finished run's Zarr store")
     x.add_argument("--source", required=True, help="source shape id")
     x.add_argument("--target", required=True, help="target shape id")
     x.add_argument("--vertices", default=None, help="comma-separated source vertex ids")
     x.add_argument("--vertices-file", default=None, help="file with one source vertex id per line")
-    x.add_argument("--conversion", choices=("auto", "embedding", "guided"), default="auto",
+    x.add_argument("--conversion", choices=CONVERSIONS, default="auto",
                    help=_CONVERSION_HELP)
     x.set_defaults(func=_cmd_transfer)
 
@@ -510,7 +513,7 @@ def _add_export(sub) -> None:
                    help="shape whose colour field is carried (default: the first exported)")
     x.add_argument("--coseg", default=None, metavar="DIR",
                    help="a `fmapflow coseg --out` folder: also meshes/<id>.coseg.ply")
-    x.add_argument("--conversion", choices=("auto", "embedding", "guided"), default="auto",
+    x.add_argument("--conversion", choices=CONVERSIONS, default="auto",
                    help=_CONVERSION_HELP)
     x.set_defaults(func=_cmd_export)
 
@@ -542,6 +545,10 @@ def _add_view(sub) -> None:
                    "precomputed (default %(default)s)")
     v.add_argument("--max-faces", type=int, default=20_000,
                    help="faces a viewer draws at most (default %(default)s)")
+    v.add_argument("--conversion", choices=CONVERSIONS, default="guided",
+                   help="point-map conversion of the images (default guided: ~0.02 s a pair; "
+                   "deformed, `fmapflow transfer`'s default for rigid runs, ~0.2 s a pair); "
+                   "see `fmapflow transfer --help`")
     v.add_argument("--serve", action="store_true",
                    help="then serve DIR over HTTP on 127.0.0.1 and print the URL (Ctrl-C stops)")
     v.add_argument("--port", type=int, default=0,

@@ -5,8 +5,8 @@ and across groups), random vertices, the image through the network's map against
 generator's true correspondence, Euclidean error over sqrt(target area).  The baselines
 from the same run are the pairwise least-squares map (1) of the pair's own automatic
 correspondences (the initial map), the matcher's own dense map (``fmapflow match``) and,
-when the network's point maps are guided by the matcher's alignment
-(:meth:`~fmapflow.workflow.stored.StoredNetwork.transfer`), the network's maps by their
+when the network's point maps use the matcher's alignment (guided or deformed,
+:meth:`~fmapflow.workflow.stored.StoredNetwork.transfer`), the network's maps by their
 embedding alone.
 """
 
@@ -39,6 +39,7 @@ def score_generated(
     n_vertices: int = 200,
     seed: int = 0,
     baseline: bool = True,
+    conversions: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Accuracy of a run's maps against ``truth_dir/<id>.npz`` (``fmapflow generate``).
 
@@ -54,6 +55,9 @@ def score_generated(
         Random source vertices per pair (those without a true image are skipped).
     baseline : bool
         Also score the pairwise map (1) of each pair's automatic correspondences.
+    conversions : tuple of str
+        Also score the network's maps by these point-map conversions, as
+        ``"network (<name>)"`` (:meth:`~fmapflow.workflow.stored.StoredNetwork.transfer`).
 
     Returns
     -------
@@ -90,7 +94,10 @@ def score_generated(
     out: dict[str, Any] = {}
     for cat, pairs in cats.items():
         errs: dict[str, list[np.ndarray]] = {"network": []}
-        guided = run.point_conversion() == "guided"
+        guided = run.point_conversion() != "embedding"  # "network (embedding)" differs
+        extra = [c for c in conversions if not (baseline and guided and c == "embedding")]
+        for c in extra:
+            errs[f"network ({c})"] = []
         if baseline:
             if guided:
                 errs["network (embedding)"] = []
@@ -107,6 +114,8 @@ def score_generated(
                 continue
             tgt = T["mesh"]
             maps = {"network": run.transfer_rows(si, ti, rows)}
+            for c in extra:
+                maps[f"network ({c})"] = run.transfer_rows(si, ti, rows, conversion=c)
             if baseline and guided:
                 maps["network (embedding)"] = run.transfer_rows(si, ti, rows,
                                                                 conversion="embedding")
@@ -120,7 +129,7 @@ def score_generated(
                 # the matcher's own dense map (fmapflow match): what the network starts from
                 maps["match"] = dense_maps(md, np.array([[0, 1]]), vertices=[rows])[0]
             for name, X in maps.items():
-                if name in ("match", "network", "network (embedding)"):
+                if name == "match" or name.startswith("network"):
                     pred = X
                     if (pred < 0).any():  # no map: count as maximally wrong
                         pred = np.where(pred < 0, 0, pred)

@@ -152,6 +152,13 @@ class Matcher(ABC):
         vertex (cleaned mesh) of every source vertex in ``vertices[p]``; -1 where the
         pair has no map (e.g. no valid alignment)."""
 
+    def dense_positions(self, data: Sequence[MatchData], pairs: np.ndarray,
+                        vertices: Sequence[np.ndarray], *, options: dict) -> list[np.ndarray]:
+        """A :attr:`spatial` matcher's alignment of each pair (checked, ``(P, 2)``): where
+        it puts every source vertex in ``vertices[p]``, in the target's input coordinates,
+        ``(n, 3)``; NaN rows where the pair has no alignment."""
+        raise NotImplementedError(f"matcher {self.name!r} places no points in space")
+
     def to_arrays(self, payloads: Sequence[Any]) -> dict[str, np.ndarray]:
         """Numeric arrays (names without :attr:`stored_prefix`) of several shapes' data."""
         raise NotImplementedError(f"matcher {self.name!r} stores no per-shape data")

@@ -87,20 +87,30 @@ class RigidMatcher(Matcher):
                         img = np.where(d <= round_trip, img, -1)
                 out[p, cols] = img
 
-    def dense_maps(self, data, pairs, vertices, *, options) -> list[np.ndarray]:
-        options, max_distance, _, shapes, _ = self._batch(data, pairs, np.empty((0, 1)), 1,
-                                                          None, options)
+    def dense_positions(self, data, pairs, vertices, *, options) -> list[np.ndarray]:
+        options, _, _, shapes, _ = self._batch(data, pairs, np.empty((0, 1)), 1, None, options)
         al = align_pairs(shapes, pairs, k=1, **options)
         out = []
-        for p, (i, j) in enumerate(map(tuple, pairs.tolist())):
-            src, dst = shapes[i], shapes[j]
+        for p, i in enumerate(pairs[:, 0].tolist()):
             v = np.asarray(vertices[p], dtype=np.int64)
             if not al.valid[p, 0]:
-                out.append(np.full(v.size, -1, dtype=np.int64))
+                out.append(np.full((v.size, 3), np.nan))
                 continue
-            x = src.denormalize(src.vertex_tree.data[v])
-            y = dst.normalize(al.alignment(p, 0).apply(x))
-            out.append(nearest_vertices(dst, y, max_distance=max_distance))
+            x = shapes[i].denormalize(shapes[i].vertex_tree.data[v])
+            out.append(al.alignment(p, 0).apply(x))
+        return out
+
+    def dense_maps(self, data, pairs, vertices, *, options) -> list[np.ndarray]:
+        max_distance = options.get("max_distance")
+        out = []
+        for (_, j), y in zip(pairs.tolist(), self.dense_positions(data, pairs, vertices,
+                                                                   options=options),
+                             strict=True):
+            if np.isnan(y).any():  # no alignment (a whole pair: all rows or none)
+                out.append(np.full(len(y), -1, dtype=np.int64))
+                continue
+            dst = data[j].payload
+            out.append(nearest_vertices(dst, dst.normalize(y), max_distance=max_distance))
         return out
 
     def to_arrays(self, payloads: Sequence[RigidShape]) -> dict[str, np.ndarray]:

@@ -58,6 +58,19 @@ class UprightMatcher(RigidMatcher):
                     img = np.where(d <= round_trip, img, -1)
                 out[p, cols] = img
 
+    def dense_positions(self, data, pairs, vertices, *, options) -> list[np.ndarray]:
+        options, _, _, shapes, _ = self._batch(data, pairs, np.empty((0, 1)), 1, None, options)
+        try:
+            found = align_upright_pairs(shapes, pairs, k=1, **options)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        out = []
+        for p, (i, j) in enumerate(map(tuple, pairs.tolist())):
+            v = np.asarray(vertices[p], dtype=np.int64)
+            out.append(shapes[j].denormalize(found[p][0].apply(shapes[i].vertex_tree.data[v]))
+                       if found[p] else np.full((v.size, 3), np.nan))
+        return out
+
     def dense_maps(self, data, pairs, vertices, *, options) -> list[np.ndarray]:
         options, max_distance, _, shapes, _ = self._batch(data, pairs, np.empty((0, 1)), 1,
                                                           None, options)

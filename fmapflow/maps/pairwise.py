@@ -16,8 +16,9 @@ from ..geometry.mesh import Shape
 from ..geometry.sampling import sample_vertices
 from .initial import dense_maps, prepare_matching
 from .probe import choose_matcher
+from .registry import get_matcher
 
-__all__ = ["file_rows", "match_shapes"]
+__all__ = ["align_shapes", "file_rows", "match_shapes"]
 
 
 def file_rows(shape: Shape, vertices, *, what: str = "source") -> np.ndarray:
@@ -86,6 +87,47 @@ def match_shapes(
     matcher : str
         The matcher used.
     """
+    name, data, rows = _prepared(source, target, matcher, vertices, samples, seed,
+                                 source_samples, target_samples, cache)
+    img = dense_maps(data, np.array([[0, 1]]), vertices=[rows])[0]
+    out = _file_ids(target, img)
+    if vertices is None and source.source_vertex_ids is not None:
+        full = np.full(int(source.source_vertex_ids.max()) + 1, -1, dtype=np.int64)
+        full[source.source_vertex_ids] = out
+        out = full
+    return out, name
+
+
+def align_shapes(
+    source: Shape,
+    target: Shape,
+    *,
+    matcher: str,
+    vertices,
+    samples: int = 60,
+    seed: int = 0,
+    source_samples: np.ndarray | None = None,
+    target_samples: np.ndarray | None = None,
+    cache: MutableMapping | None = None,
+) -> np.ndarray:
+    """Where a spatial matcher's alignment puts source vertices (target input coordinates).
+
+    The same alignment as :func:`match_shapes` (same arguments), before its nearest-vertex
+    step (:meth:`fmapflow.maps.matcher.Matcher.dense_positions`).
+
+    Returns
+    -------
+    ndarray, shape (len(vertices), 3)
+        NaN rows where the pair has no alignment.
+    """
+    name, data, rows = _prepared(source, target, matcher, vertices, samples, seed,
+                                 source_samples, target_samples, cache)
+    return get_matcher(name).dense_positions(data, np.array([[0, 1]]), [rows], options={})[0]
+
+
+def _prepared(source, target, matcher, vertices, samples, seed, source_samples,
+              target_samples, cache):
+    """(matcher name, per-shape data of the two shapes, source rows) of a pairwise call."""
     name = choose_matcher([source, target]) if matcher == "auto" else matcher
     smp = [sample_vertices(s, samples, seed=seed) if given is None else np.asarray(given)
            for s, given in ((source, source_samples), (target, target_samples))]
@@ -93,6 +135,8 @@ def match_shapes(
     for s, m in zip((source, target), smp, strict=True):
         key = (s.id, name)
         if cache is not None and key in cache:
+            if hasattr(cache, "move_to_end"):  # an OrderedDict bounded by its owner: LRU
+                cache.move_to_end(key)
             data.append(cache[key])
             continue
         d = prepare_matching(s, m, matcher=name, seed=seed)
@@ -103,10 +147,4 @@ def match_shapes(
         rows = np.arange(source.n_vertices)
     else:
         rows = file_rows(source, vertices)
-    img = dense_maps(data, np.array([[0, 1]]), vertices=[rows])[0]
-    out = _file_ids(target, img)
-    if vertices is None and source.source_vertex_ids is not None:
-        full = np.full(int(source.source_vertex_ids.max()) + 1, -1, dtype=np.int64)
-        full[source.source_vertex_ids] = out
-        out = full
-    return out, name
+    return name, data, rows

@@ -7,16 +7,24 @@ latent functions ``Phi Y^+`` (a refined one, the conversion the refinement itsel
 
 * ``"embedding"``: the target vertex nearest in the embedding.
 * ``"guided"``: of the :data:`GUIDED_CANDIDATES` target vertices nearest in the
-  embedding, the one nearest in space to the image of the run's matcher, a similarity
-  alignment (:func:`fmapflow.maps.pointmap.guided_pointmap`); it needs the input meshes.
-* ``"auto"``: guided for the unrefined runs of a spatial matcher
-  (:attr:`fmapflow.maps.matcher.Matcher.spatial`: rigid, upright), else embedding.
+  embedding, the one nearest in space to where the run's matcher puts the point: its
+  alignment for a spatial matcher (rigid: a similarity; upright: with a height warp,
+  :meth:`fmapflow.maps.matcher.Matcher.dense_positions`), else its image
+  (:func:`fmapflow.maps.pointmap.guided_pointmap`).  It needs the input meshes.
+* ``"deformed"``: guided, by the alignment bent onto the target by a smooth displacement
+  field fitted within the network's shortlists (:func:`fmapflow.maps.deform.deform_prior`);
+  0.1-0.3 s more per pair.
+* ``"auto"``: deformed for the runs of a spatial matcher
+  (:attr:`fmapflow.maps.matcher.Matcher.spatial`: rigid, upright) that were not given the
+  user's correspondences, else embedding.
 
-Measured (``benchmarks/bench_conversion.py``, generated chairs at 2 and 3 levels): guided
-beats the embedding alone by 0.4-1.6 points within 0.10 and 8-12 within 0.05, which
-brings the network to the level of ``fmapflow match`` (-0.3 to +1.5).  On SHREC'07 airplane
-and fourleg the latent embedding of the refined (default) single-level runs did better
-alone (guided -1.1 and -1.4 points), hence the rule.
+Measured within 0.10 (``benchmarks/bench_conversion.py``: generated chairs at 2 and 3
+levels, rigid, and at 2 levels, upright; ``benchmarks/bench_shrec07_run.py --conversions``:
+SHREC'07 airplane and fourleg, one level, rigid): guided beats the embedding alone on the
+chairs by 0.4-1.6 points (8-12 within 0.05), about the level of ``fmapflow match``, but
+loses 1.1-1.7 points on the refined SHREC'07 runs, whose latent embedding localizes well;
+deformed beats guided everywhere, by 0.4-1.4 points on the chairs and 0.3-2.8 on SHREC'07
+(+0.3 and +1.9 over the embedding of the refined runs).
 """
 
 from __future__ import annotations
@@ -28,13 +36,19 @@ import numpy as np
 from ..config import stored_refined
 from ..errors import InputError
 from ..geometry.mesh import Shape
+from ..log import get_logger
+from ..maps.deform import deform_prior
+from ..maps.pointmap import fmap_to_pointmap, guided_pointmap
 from ..maps.registry import MATCHERS
+from ..network.refine import latent_pointmap
 
-__all__ = ["CONVERSIONS", "GUIDED_CANDIDATES", "alignment_prior", "network_embeddings",
-           "resolve_conversion"]
+__all__ = ["CONVERSIONS", "GUIDED_CANDIDATES", "alignment_prior", "convert_rows",
+           "network_embeddings", "resolve_conversion"]
+
+log = get_logger("fmapflow.workflow")
 
 #: The point-map conversions of :meth:`fmapflow.workflow.stored.StoredNetwork.transfer`.
-CONVERSIONS = ("auto", "embedding", "guided")
+CONVERSIONS = ("auto", "embedding", "guided", "deformed")
 
 #: Shortlist of the guided conversion: 10 and 20 measured alike on generated chairs.
 GUIDED_CANDIDATES = 20
@@ -48,9 +62,10 @@ def resolve_conversion(config: Mapping, conversion: str = "auto") -> str:
                          f"{', '.join(CONVERSIONS)}")
     if conversion != "auto":
         return conversion
+    if config.get("correspondences"):  # the user's correspondences replaced the matcher's
+        return "embedding"
     matcher = MATCHERS.get(str(config.get("matcher")))
-    spatial = matcher is not None and matcher.spatial
-    return "guided" if spatial and not stored_refined(config) else "embedding"
+    return "deformed" if matcher is not None and matcher.spatial else "embedding"
 
 
 def network_embeddings(evecs_src: np.ndarray, evecs_tgt: np.ndarray, *,
@@ -100,3 +115,77 @@ def alignment_prior(target: Shape, image: np.ndarray) -> tuple[np.ndarray, np.nd
     if ok.any():
         prior[ok] = points[target.map_vertex_ids(img[ok])]
     return prior, points
+
+
+def convert_rows(st, source: str, target: str, rows: np.ndarray, conversion: str) -> np.ndarray:
+    """Target rows of source ``rows`` through a stored network ``st`` (a
+    :class:`~fmapflow.workflow.stored.StoredNetwork`) by ``conversion``: the work of
+    :meth:`~fmapflow.workflow.stored.StoredNetwork.transfer_rows`."""
+    mode = resolve_conversion(st.config, conversion)
+    bs, bt = st.basis(source), st.basis(target)
+    every = np.arange(bs.n_vertices) if mode == "deformed" else rows
+    guide = (_prior(st, source, target, every, explicit=conversion != "auto", mode=mode)
+             if mode != "embedding" and rows.size else None)
+    if stored_refined(st.config):
+        net = st.network
+        Ai, Aj = net.Y_pinv[net.index(source)], net.Y_pinv[net.index(target)]
+        if guide is None:
+            return latent_pointmap(bs.evecs[rows], Ai, bt.evecs, Aj)
+        emb = network_embeddings(bs.evecs[every], bt.evecs, Y_pinv_src=Ai, Y_pinv_tgt=Aj)
+        rev = emb[::-1]  # one latent space for both directions
+    else:
+        X = st.functional_map(source, target)
+        if guide is None:
+            return fmap_to_pointmap(X, bs.evecs[rows], bt.evecs, method="nn")
+        emb = network_embeddings(bs.evecs[every], bt.evecs, X=X)
+        rev = (network_embeddings(bt.evecs, bs.evecs, X=st.functional_map(target, source))
+               if mode == "deformed" else None)
+    prior, points, unit = guide
+    if mode == "deformed":
+        prior = deform_prior(prior / unit, points / unit, *emb, *rev)[rows] * unit
+        emb = (emb[0][rows], emb[1])
+    return guided_pointmap(*emb, prior, points, candidates=GUIDED_CANDIDATES)
+
+
+def _prior(st, source: str, target: str, rows: np.ndarray, *, explicit: bool,
+           mode: str) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """(prior, target vertices, sqrt(target area)) for source ``rows``: where a spatial
+    matcher's alignment puts them, or another matcher's images.  None when a mesh cannot
+    be read and the conversion was only the default (else InputError); such shapes are
+    remembered (``st.unreadable``) and every pair converted without them is counted
+    (``st.conversion_fallbacks``)."""
+    missing = [s for s in (source, target) if s in st.unreadable]
+    try:
+        if missing and not explicit:
+            raise InputError(st.unreadable[missing[0]])
+        src, tgt = st.checked_mesh(source), st.checked_mesh(target)
+    except InputError as exc:
+        if explicit:
+            raise InputError(f"the {mode} conversion needs the input meshes: {exc}") from None
+        for s in (source, target):
+            if s not in st.unreadable:
+                try:
+                    st.checked_mesh(s)
+                except InputError as e:
+                    st.unreadable[s] = str(e)
+                    log.warning("point maps from %s by the network's embedding alone: %s", s, e)
+        st.conversion_fallbacks += 1
+        return None
+    points = np.asarray(tgt.vertices, dtype=float)
+    unit = float(np.sqrt(tgt.area))
+    if source == target:  # a shape onto itself: every vertex is its own prior
+        return points[rows], points, unit
+    vertices = st.vertex_ids(source)[rows]
+    matcher = MATCHERS.get(str(st.config["matcher"]))
+    spatial = matcher is not None and matcher.spatial
+    try:
+        found = st._match_meshes(src, tgt, source, target, vertices, positions=spatial)
+    except InputError as exc:  # the matcher refused the pair
+        if explicit:
+            raise
+        log.warning("point maps %s -> %s by the network's embedding alone: %s", source,
+                    target, exc)
+        st.conversion_fallbacks += 1
+        return None
+    prior = found if spatial else alignment_prior(tgt, found)[0]
+    return prior, points, unit

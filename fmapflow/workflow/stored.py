@@ -5,7 +5,8 @@ from a finished run goes through :class:`StoredNetwork`: shape ids, the unified 
 each shape's reduced basis, functional maps ``X_st = Y_t^+ Y_s`` (eq. 4), vertex transfer
 and dense point maps, latent coordinates.  Vertex ids are those of the input files
 (0-based), as the CLI prints them.  Read-only: safe while nothing writes the store, and on
-a copy of it.
+a copy of it.  Guided point maps (:mod:`fmapflow.workflow.conversion`) also read the input
+meshes, checked against the store's vertex counts.
 
 Example
 -------
@@ -35,12 +36,10 @@ from ..errors import FmapflowError, InputError
 from ..geometry import Shape, load_shape
 from ..geometry.mesh import read_trimesh
 from ..locations import is_url
-from ..log import get_logger
-from ..maps.pairwise import match_shapes
-from ..maps.pointmap import fmap_to_pointmap, guided_pointmap
+from ..maps.pairwise import align_shapes, match_shapes
+from ..maps.registry import MATCHERS
 from ..network.mapnet import MapNetwork
-from ..network.refine import latent_pointmap
-from .conversion import GUIDED_CANDIDATES, alignment_prior, network_embeddings, resolve_conversion
+from .conversion import convert_rows, resolve_conversion
 from .plainfiles import pair_stem, write_plain_npz, write_pointmap_csv
 from .schema import APP_CACHE, level_path, network_path
 from .store import RunStore
@@ -144,16 +143,27 @@ def read_network(st: RunStore, *, verify: bool = True) -> MapNetwork:
     )
 
 
-log = get_logger("fmapflow.workflow")
-
-#: Shapes whose matching data :meth:`StoredNetwork.match` keeps (tens of MB each for the
-#: spectral matcher's 100-eigenpair bases on large meshes).
+#: Shapes whose matching data :meth:`StoredNetwork.match` and the guided point maps of
+#: :meth:`StoredNetwork.transfer` keep, least recently used out first (tens of MB each
+#: for the spectral matcher's 100-eigenpair bases on large meshes; eight times as many for
+#: matchers without a basis, whose data are small).
 MATCH_CACHE_SHAPES = 8
+
+#: Checked, cleaned meshes :meth:`StoredNetwork.checked_mesh` keeps (the guided point
+#: maps read both meshes of every pair).
+MESH_CACHE_SHAPES = 16
 
 #: Shapes whose stored basis and vertex ids :meth:`StoredNetwork.basis` keeps (read-only
 #: arrays): the view and the export read each shape's many times (one per pair), and on an
 #: object store every read is a round of HTTP requests.
 BASIS_CACHE_SHAPES = 32
+
+
+def match_cache_limit(matcher: str) -> int:
+    """Shapes :meth:`StoredNetwork.match` keeps the data of for ``matcher``:
+    :data:`MATCH_CACHE_SHAPES`, eight times that for matchers without an eigenbasis."""
+    m = MATCHERS.get(str(matcher))
+    return MATCH_CACHE_SHAPES * (8 if m is not None and m.basis_size is None else 1)
 
 
 class StoredNetwork:
@@ -180,7 +190,12 @@ class StoredNetwork:
         # the matcher's per-shape data of the last shapes matched (see match)
         self._match_cache: OrderedDict = OrderedDict()
         self._basis_cache: OrderedDict = OrderedDict()  # shape id -> (basis, vertex ids)
-        self._warned_guide = False  # "no meshes: embedding alone" is logged once
+        self._mesh_cache: OrderedDict = OrderedDict()  # shape id -> checked Shape
+        #: Shapes whose meshes could not be read (id -> reason): their point maps use the
+        #: network's embedding alone (:mod:`fmapflow.workflow.conversion`).
+        self.unreadable: dict[str, str] = {}
+        #: Pairs converted by the embedding alone because a mesh could not be read.
+        self.conversion_fallbacks = 0
 
     def __repr__(self) -> str:
         return f"<StoredNetwork {self.path} ({len(self.ids)} shapes)>"
@@ -274,6 +289,18 @@ class StoredNetwork:
             raise InputError(
                 f"shape {shape_id!r}: {path} has {shape.n_vertices} vertices after cleaning "
                 f"but the store has {n}: the file changed since the run")
+        return shape
+
+    def checked_mesh(self, shape_id: str) -> Shape:
+        """:meth:`mesh` with ``check``, kept for the last :data:`MESH_CACHE_SHAPES` shapes
+        (shared: do not modify it)."""
+        sid = str(shape_id)
+        if sid in self._mesh_cache:
+            self._mesh_cache.move_to_end(sid)
+            return self._mesh_cache[sid]
+        shape = self._mesh_cache[sid] = self.mesh(sid, check=True)
+        while len(self._mesh_cache) > MESH_CACHE_SHAPES:
+            self._mesh_cache.popitem(last=False)
         return shape
 
     @property
@@ -444,10 +471,11 @@ class StoredNetwork:
         ``conversion`` (:mod:`fmapflow.workflow.conversion`): ``"embedding"``, the target
         vertex nearest in the network's embedding (spectral coordinates carried by
         ``X_st``, or in a refined network the latent coordinates ``Phi Y^+``);
-        ``"guided"``, of the 20 nearest in it the one nearest in space to the image of
-        the run's matcher (needs the input meshes); ``"auto"`` (default), guided for the
-        unrefined runs of the rigid and upright matchers whose meshes can be read, else
-        embedding.
+        ``"guided"``, of the 20 nearest in it the one nearest in space to where the run's
+        matcher puts the vertex (needs the input meshes); ``"deformed"``, the same after
+        bending the matcher's alignment onto the target; ``"auto"`` (default), deformed
+        for the runs of the rigid and upright matchers whose meshes can be read, else
+        embedding.  Each vertex's image does not depend on the other vertices asked for.
 
         Parameters
         ----------
@@ -455,7 +483,7 @@ class StoredNetwork:
             Shape ids.
         vertices : array_like of int
             Vertex ids of the source file (0-based, as in the file).
-        conversion : {"auto", "embedding", "guided"}
+        conversion : {"auto", "embedding", "guided", "deformed"}
 
         Returns
         -------
@@ -475,40 +503,8 @@ class StoredNetwork:
     def transfer_rows(self, source: str, target: str, rows, *,
                       conversion: str = "auto") -> np.ndarray:
         """:meth:`transfer` on stored-basis rows (cleaned-mesh vertex indices) -> rows."""
-        mode = self.point_conversion(conversion)
-        bs, bt = self.basis(source), self.basis(target)
-        rows = np.asarray(rows, dtype=np.int64)
-        guide = self._guide(source, target, rows, explicit=conversion == "guided") \
-            if mode == "guided" and rows.size else None
-        if stored_refined(self.config):
-            net = self.network
-            Ai, Aj = net.Y_pinv[net.index(str(source))], net.Y_pinv[net.index(str(target))]
-            if guide is None:
-                return latent_pointmap(bs.evecs[rows], Ai, bt.evecs, Aj)
-            emb = network_embeddings(bs.evecs[rows], bt.evecs, Y_pinv_src=Ai, Y_pinv_tgt=Aj)
-        else:
-            X = self.functional_map(source, target)
-            if guide is None:
-                return fmap_to_pointmap(X, bs.evecs[rows], bt.evecs, method="nn")
-            emb = network_embeddings(bs.evecs[rows], bt.evecs, X=X)
-        return guided_pointmap(*emb, *guide, candidates=GUIDED_CANDIDATES)
-
-    def _guide(self, source: str, target: str, rows: np.ndarray, *,
-               explicit: bool) -> tuple[np.ndarray, np.ndarray] | None:
-        """(prior, target vertices) of the guided conversion for source ``rows``; None
-        when a mesh cannot be read and guided was only the default (else InputError)."""
-        try:
-            src, tgt = self.mesh(source, check=True), self.mesh(target, check=True)
-        except InputError as exc:
-            if explicit:
-                raise InputError(f"the guided conversion needs the input meshes: {exc}") \
-                    from None
-            if not self._warned_guide:
-                log.warning("point maps by the embedding alone: %s", exc)
-                self._warned_guide = True
-            return None
-        return alignment_prior(tgt, self._match_meshes(src, tgt, source, target,
-                                                       self.vertex_ids(source)[rows]))
+        return convert_rows(self, str(source), str(target), np.asarray(rows, dtype=np.int64),
+                            conversion)
 
     def match(self, source: str, target: str, vertices=None) -> np.ndarray:
         """The run's pairwise matcher alone, no network (``fmapflow match --store``).
@@ -528,19 +524,22 @@ class StoredNetwork:
         ndarray of int64
             Target file vertex id per source vertex (-1: no image).
         """
-        return self._match_meshes(self.mesh(source, check=True), self.mesh(target, check=True),
-                                  source, target, vertices)
+        return self._match_meshes(self.checked_mesh(source), self.checked_mesh(target),
+                                  str(source), str(target), vertices)
 
-    def _match_meshes(self, src: Shape, tgt: Shape, source: str, target: str,
-                      vertices) -> np.ndarray:
+    def _match_meshes(self, src: Shape, tgt: Shape, source: str, target: str, vertices, *,
+                      positions: bool = False) -> np.ndarray:
+        """:func:`match_shapes` of two loaded meshes with the run's options (or, with
+        ``positions``, :func:`align_shapes`: where a spatial matcher puts the vertices)."""
         cfg = self.config
-        img, _ = match_shapes(
-            src, tgt, matcher=cfg["matcher"], vertices=vertices, samples=int(cfg["samples"]),
-            seed=int(cfg["seed"]), source_samples=self.samples(source),
-            target_samples=self.samples(target), cache=self._match_cache)
-        while len(self._match_cache) > MATCH_CACHE_SHAPES:  # least recently added first
+        opts = {"matcher": cfg["matcher"], "vertices": vertices, "samples": int(cfg["samples"]),
+                "seed": int(cfg["seed"]), "source_samples": self.samples(source),
+                "target_samples": self.samples(target), "cache": self._match_cache}
+        out = align_shapes(src, tgt, **opts) if positions else match_shapes(src, tgt, **opts)[0]
+        limit = match_cache_limit(cfg["matcher"])
+        while len(self._match_cache) > limit:  # least recently used first
             self._match_cache.popitem(last=False)
-        return img
+        return out
 
     def pointwise_map(self, source: str, target: str, *,
                       conversion: str = "auto") -> np.ndarray:
