@@ -58,35 +58,31 @@ class UprightMatcher(RigidMatcher):
                     img = np.where(d <= round_trip, img, -1)
                 out[p, cols] = img
 
-    def dense_positions(self, data, pairs, vertices, *, options) -> list[np.ndarray]:
-        options, _, _, shapes, _ = self._batch(data, pairs, np.empty((0, 1)), 1, None, options)
-        try:
-            found = align_upright_pairs(shapes, pairs, k=1, **options)
-        except ValueError as exc:
-            raise InputError(str(exc)) from None
-        out = []
-        for p, (i, j) in enumerate(map(tuple, pairs.tolist())):
-            v = np.asarray(vertices[p], dtype=np.int64)
-            out.append(shapes[j].denormalize(found[p][0].apply(shapes[i].vertex_tree.data[v]))
-                       if found[p] else np.full((v.size, 3), np.nan))
-        return out
-
-    def dense_maps(self, data, pairs, vertices, *, options) -> list[np.ndarray]:
+    def _aligned(self, data, pairs, vertices, options):
+        """(max_distance, shapes, per pair the source vertices in the target's normalized
+        frame, or None where the pair has no alignment)."""
         options, max_distance, _, shapes, _ = self._batch(data, pairs, np.empty((0, 1)), 1,
                                                           None, options)
         try:
             found = align_upright_pairs(shapes, pairs, k=1, **options)
         except ValueError as exc:
             raise InputError(str(exc)) from None
-        out = []
-        for p, (i, j) in enumerate(map(tuple, pairs.tolist())):
-            v = np.asarray(vertices[p], dtype=np.int64)
-            if not found[p]:
-                out.append(np.full(v.size, -1, dtype=np.int64))
-                continue
-            y = found[p][0].apply(shapes[i].vertex_tree.data[v])
-            out.append(nearest_vertices(shapes[j], y, max_distance=max_distance))
-        return out
+        ys = [found[p][0].apply(shapes[i].vertex_tree.data[np.asarray(vertices[p],
+                                                                       dtype=np.int64)])
+              if found[p] else None for p, i in enumerate(pairs[:, 0].tolist())]
+        return max_distance, shapes, ys
+
+    def dense_positions(self, data, pairs, vertices, *, options) -> list[np.ndarray]:
+        _, shapes, ys = self._aligned(data, pairs, vertices, options)
+        return [np.full((len(vertices[p]), 3), np.nan) if y is None
+                else shapes[j].denormalize(y)
+                for p, (j, y) in enumerate(zip(pairs[:, 1], ys, strict=True))]
+
+    def dense_maps(self, data, pairs, vertices, *, options) -> list[np.ndarray]:
+        max_distance, shapes, ys = self._aligned(data, pairs, vertices, options)
+        return [np.full(len(vertices[p]), -1, dtype=np.int64) if y is None
+                else nearest_vertices(shapes[j], y, max_distance=max_distance)
+                for p, (j, y) in enumerate(zip(pairs[:, 1], ys, strict=True))]
 
     def from_arrays(self, arrays, index, shape, samples) -> RigidShape | None:
         if "normals" not in arrays:  # stores of versions before the upright matcher
