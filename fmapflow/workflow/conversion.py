@@ -21,10 +21,11 @@ latent functions ``Phi Y^+`` (a refined one, the conversion the refinement itsel
 Measured within 0.10 (``benchmarks/bench_conversion.py``: generated chairs at 2 and 3
 levels, rigid, and at 2 levels, upright; ``benchmarks/bench_shrec07_run.py --conversions``:
 SHREC'07 airplane and fourleg, one level, rigid): guided beats the embedding alone on the
-chairs by 0.4-1.6 points (8-12 within 0.05), about the level of ``fmapflow match``, but
+chairs by 0.3-1.6 points (8-12 within 0.05), about the level of ``fmapflow match``, but
 loses 1.1-1.7 points on the refined SHREC'07 runs, whose latent embedding localizes well;
-deformed beats guided everywhere, by 0.4-1.4 points on the chairs and 0.3-2.8 on SHREC'07
-(+0.3 and +1.9 over the embedding of the refined runs).
+deformed beats guided everywhere, by 0.4-1.4 points on the chairs and 1.4-3.6 on SHREC'07
+(+0.3 and +1.9 over the embedding of the refined runs), and ``fmapflow match`` on the
+chairs by 0.3-2.9.
 """
 
 from __future__ import annotations
