@@ -289,7 +289,7 @@ _CONVERSION_HELP = (
     "network's shortlists (0.1-0.3 s more per pair); auto (default) = deformed for runs of "
     "the rigid and upright matchers without user correspondences, else embedding. Within "
     "0.10 on generated chairs deformed beat the embedding by 1.1-2.5 points and `fmapflow "
-    "match` by 0.4-2.8; on SHREC'07 airplane and fourleg the embedding by 0.3-5.0")
+    "match` by 0.3-2.9; on SHREC'07 airplane and fourleg the embedding by 0.3-5.0")
 
 
 def _add_transfer(sub) -> None:
