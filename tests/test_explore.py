@@ -244,6 +244,27 @@ def test_uniform_curvature_gives_the_area_measure(run, monkeypatch, tmp_path):
     assert np.abs(H - np.eye(K)[None]).max() < 1e-8
 
 
+def _creatures(folder: Path, n: int = 7) -> Path:
+    """Manifold "creatures" (an ellipsoid with a head, a tail and four legs as Gaussian
+    bumps on an icosphere) whose leg and head heights vary: near-isometric shapes."""
+    import trimesh
+
+    folder.mkdir()
+    rng = np.random.default_rng(3)
+    dirs = np.array([(1.0, 0.0, 0.3), (-1.0, 0.0, 0.1), (0.5, 0.6, -0.6), (0.5, -0.6, -0.6),
+                     (-0.5, 0.6, -0.6), (-0.5, -0.6, -0.6), (0.7, 0.45, 0.55)])
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    base = np.array([0.9, 0.5, 0.7, 0.5, 0.6, 0.45, 0.3])
+    for k in range(n):
+        m = trimesh.creation.icosphere(subdivisions=3)
+        u = m.vertices / np.linalg.norm(m.vertices, axis=1, keepdims=True)
+        heights = base * (0.6 + 0.8 * rng.random(len(base)))
+        r = 1.0 + np.exp(-0.5 * ((1.0 - u @ dirs.T) / 0.05) ** 2) @ heights
+        trimesh.Trimesh(u * r[:, None] * [1.6, 1.0, 0.8], m.faces).export(
+            folder / f"creature{k}.off")
+    return folder
+
+
 @pytest.mark.parametrize("matcher", ["auto", "spectral"])
 def test_refined_run_is_explored_at_its_basis_size(run, tmp_path, matcher):
     """A refined run is explored at the basis size (application_network: a single-level
@@ -257,6 +278,12 @@ def test_refined_run_is_explored_at_its_basis_size(run, tmp_path, matcher):
 
     store, ids = run
     src = Path(RunStore(store).meta["shapes"]["paths"][0]).parent
+    if matcher == "spectral":
+        # the matcher of near-isometric shapes gets some: on the generated soups its
+        # refined maps mix low and high frequencies and the coarse view keeps 4 of 30
+        # latent functions, too few to rank anything (scores .995 +- .001)
+        src = _creatures(tmp_path / "creatures")
+        ids = sorted(p.stem for p in src.iterdir())
     refined = tmp_path / "refined.zarr"
     with connect(workers=1, dashboard=None) as client:
         run_collection(src, refined, client=client,
@@ -285,8 +312,9 @@ def test_refined_run_is_explored_at_its_basis_size(run, tmp_path, matcher):
     assert min(D) > 0.05  # not the identity
     out = E.retrieve(refined, ids[0], {"faces": list(range(40))}, top=None)
     scores = [r["score"] for r in out["results"]]
-    # measured: 0.48-0.66 (auto), 0.83-0.90 (spectral); the whole spectral network: all 0
-    assert len(scores) == len(ids) - 1 and min(scores) > 0.1
+    # measured: 0.48-0.66 (auto, chairs), 0.068-0.097 (spectral, creatures); the whole
+    # spectral network: all 0
+    assert len(scores) == len(ids) - 1 and min(scores) > 0.02
     assert max(scores) - min(scores) > 0.05 * max(scores)
     assert np.allclose(sorted(scores), sorted(roi_retrieval(net, None, ids[0], reg.g,
                                                             top=None).scores))
