@@ -263,7 +263,13 @@ def choose_class_matcher(meshes, d2, requested: str) -> tuple[str, dict | None]:
         return requested, None
     pick = spread_indices(d2, AUTO.n_shapes, seed=Config().seed)
     facts = [shape_facts(m) for m in meshes]
-    name = AUTO.choose(facts, [meshes[k] for k in pick])
+    manifold = [f.manifold for f in facts]
+
+    def refined(matcher):  # as a single-level run would refine it (workflow probe_task)
+        cfg = Config(levels=1, matcher=matcher)
+        return refinement_defaults(cfg, manifold)[0] > cfg.basis_size
+
+    name = AUTO.choose(facts, [meshes[k] for k in pick], refined=refined)
     return name, getattr(AUTO, "last", None)
 
 

@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -154,3 +156,57 @@ def test_a_refined_matcher_needs_no_margin(monkeypatch):
     assert ProbePolicy(["rigid", "upright"]).choose(facts, shapes) == "rigid"
     assert ProbePolicy(["rigid", "spectral"]).choose(facts, shapes) == "spectral"
     assert ProbePolicy(["rigid", "upright", "spectral"]).choose(facts, shapes) == "spectral"
+
+
+def test_the_refinement_a_run_would_give_weighs_the_probe(monkeypatch):
+    """A matcher whose network the run would refine counts ``refine_gain`` more: the probe
+    scores pairwise maps.  The SHREC'07 airplanes' probe on this machine (rigid 0.1631,
+    upright 0.1956: x1.20, above the 15 % margin) chose the unrefined upright matcher,
+    and the run fell from .845 (rigid, refined) to .652 within 0.10."""
+    import fmapflow.maps.probe as probe
+
+    def fake(shapes, names, **kw):
+        vals = {"rigid": 0.1631, "upright": 0.1956, "spectral": 0.17}
+        return [probe.ProbeScore(n, 0.5, 0.5, 0.1, vals[n], 3, 0.0) for n in names]
+
+    monkeypatch.setattr(probe, "probe_matchers", fake)
+    facts = [ShapeFacts(str(k), True) for k in range(3)]
+    from types import SimpleNamespace
+
+    shapes = [SimpleNamespace(id=str(k)) for k in range(3)]
+    pol = ProbePolicy(["rigid", "upright"])
+    assert pol.choose(facts, shapes) == "upright"  # nobody refined: the plain margin
+    assert pol.choose(facts, shapes, refined=lambda n: n == "rigid") == "rigid"
+    assert pol.last["refined"] == ["rigid"]
+    # both refined, or neither: the comparison is the plain one
+    assert pol.choose(facts, shapes, refined=lambda n: True) == "upright"
+    assert ProbePolicy(["rigid", "upright"], refine_gain=0.0).choose(
+        facts, shapes, refined=lambda n: n == "rigid") == "upright"
+    # a refined dearer matcher (spectral) still needs only the higher lifted score
+    both = ProbePolicy(["rigid", "spectral"])
+    assert both.choose(facts, shapes, refined=lambda n: True) == "spectral"
+    assert both.choose(facts, shapes, refined=lambda n: n == "rigid") == "rigid"
+
+
+def test_the_probe_task_knows_which_matchers_the_run_refines(monkeypatch):
+    """probe_task asks fmapflow.config.refinement_defaults: rigid is refined in a single
+    level of manifold meshes, not at two levels nor on soups; upright never."""
+    import fmapflow.maps.probe as probe
+    from fmapflow.workflow import level1
+
+    seen = {}
+
+    def choose(facts, shapes, *, refined=None):
+        seen.update({n: refined(n) for n in ("rigid", "upright", "spectral")})
+        return "rigid"
+
+    monkeypatch.setattr(probe.AUTO, "choose", choose)
+    run = getattr(level1.probe_task, "__wrapped__", level1.probe_task)
+    for levels, manifold, want in [(1, [True] * 4, {"rigid": True, "upright": False}),
+                                   (2, [True] * 4, {"rigid": False, "upright": False}),
+                                   (1, [True, False, True, True],
+                                    {"rigid": False, "upright": False})]:
+        seen.clear()
+        cfg = asdict(Config(levels=levels))
+        assert run([], manifold, cfg)["matcher"] == "rigid"
+        assert {k: seen[k] for k in want} == want

@@ -18,14 +18,15 @@ each applicable registered matcher computes its dense point maps around random 3
 The score is ``cycle * coverage * (1 - distortion)`` (each in [0, 1]).  Matchers are
 tried cheapest first (the ``preference`` list: rigid, upright, spectral); a dearer one is
 chosen only when its score beats every cheaper one's by more than ``margin`` (relative:
-the upright matcher costs about 3x the rigid one per pair, the spectral one more).  Scores
+the upright matcher costs about 3x the rigid one per pair, the spectral one more).  The
+score of a matcher whose network the run would refine counts ``refine_gain`` more.  Scores
 and the choice are logged and kept in the run's store (``fmapflow status --json``).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -211,15 +212,24 @@ class ProbePolicy(MatcherPolicy):
         A dearer matcher is chosen only when its score exceeds the best of the cheaper
         ones by more than this fraction of it (:meth:`margin_of`: not for a matcher
         whose runs are refined, which needs only the higher score).
+    refine_gain : float
+        Where the caller says which matchers the run would refine (``refined`` of
+        :meth:`choose`), their scores count this fraction more: the probe scores the
+        pairwise maps, and the refinement adds what it cannot see.  Measured: rigid
+        single-level runs of SHREC'07 airplane and fourleg, within 0.10, .768 -> .845 and
+        .656 -> .737 refined (+10 % and +12 %; ``benchmarks/bench_shrec07_run.py``).
+        Without it, the airplanes' probe gave upright (never refined) 1.20 times rigid's
+        score on one machine (1.07 on another), and the run fell from .845 to .652.
     **options
         Of :func:`probe_matchers`.
     """
 
     def __init__(self, preference: Sequence[str] | None = None, *, n_shapes: int = 10,
-                 margin: float = 0.15, **options):
+                 margin: float = 0.15, refine_gain: float = 0.10, **options):
         self.preference = tuple(preference) if preference is not None else None
         self.n_shapes = n_shapes
         self.margin = margin
+        self.refine_gain = refine_gain
         self.options = options
         self.last: dict | None = None
 
@@ -238,7 +248,21 @@ class ProbePolicy(MatcherPolicy):
         manifold = all(f.manifold for f in facts)
         return [n for n in names if manifold or not get_matcher(n).requires.manifold]
 
-    def choose(self, facts: Sequence[ShapeFacts], shapes: Sequence[Shape] | None = None) -> str:
+    def choose(self, facts: Sequence[ShapeFacts], shapes: Sequence[Shape] | None = None, *,
+               refined: Callable[[str], bool] | None = None) -> str:
+        """The matcher of the collection.
+
+        Parameters
+        ----------
+        facts : sequence of ShapeFacts
+            Every shape of the collection (manifold or not).
+        shapes : sequence of Shape, optional
+            The probe's shapes (fewer than 3: the topology decides).
+        refined : callable, optional
+            ``refined(name)``: whether the run would refine that matcher's network
+            (:func:`fmapflow.config.refinement_defaults`); such scores count
+            ``refine_gain`` more.  None: no matcher's.
+        """
         facts = list(facts)
         if not facts:
             raise InputError("choose_matcher: no shapes given")
@@ -249,12 +273,16 @@ class ProbePolicy(MatcherPolicy):
         scores = probe_matchers(shapes, names, **self.options)
         if not scores:
             return TopologyPolicy().choose(facts)
+        lift = {s.matcher: 1.0 + (self.refine_gain if refined is not None
+                                  and refined(s.matcher) else 0.0) for s in scores}
         chosen = scores[0]
         for s in scores[1:]:  # cheapest first: a dearer matcher must be clearly better
-            if s.score > chosen.score * (1.0 + self.margin_of(s.matcher)):
+            if (s.score * lift[s.matcher]
+                    > chosen.score * lift[chosen.matcher] * (1.0 + self.margin_of(s.matcher))):
                 chosen = s
         self.last = {"chosen": chosen.matcher, "shapes": [s.id for s in shapes],
-                     "scores": [s.as_dict() for s in scores]}
+                     "scores": [s.as_dict() for s in scores],
+                     "refined": sorted(n for n, v in lift.items() if v > 1.0)}
         for s in scores:
             log.info("matcher probe: %-9s score %.3f (cycles back %.3f, coverage %.3f, "
                      "distortion %.3f; %d pairs, %.1f s)", s.matcher, s.score, s.cycle,

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from distributed import get_worker
 
-from ..config import Config, keeps_solved_network, refined_orthogonal
+from ..config import Config, keeps_solved_network, refined_orthogonal, refinement_defaults
 from ..errors import FmapflowError, InputError, ShapeError
 from ..geometry import compute_basis, load_shape, sample_vertices
 from ..geometry.descriptors import d2_descriptor
@@ -25,7 +25,7 @@ from ..maps.correspondence import read_point_correspondences
 from ..maps.functional import point_correspondences
 from ..maps.initial import dense_maps, match_samples, prepare_matching
 from ..maps.matcher import Matcher
-from ..maps.probe import AUTO
+from ..maps.probe import AUTO, ProbePolicy
 from ..maps.registry import ShapeFacts, get_matcher
 from ..network.data import PairCorrespondences
 from ..network.grouping import latent_graph
@@ -106,6 +106,9 @@ def probe_task(items: list[tuple[str, str]], manifold: list[bool], config: dict,
     manifold : list of bool
         For every shape of the collection: single-component manifold mesh (the scan's).
     config : dict
+        With ``levels`` resolved: the refinement each matcher would get
+        (:func:`fmapflow.config.refinement_defaults`) weighs its probe score
+        (``ProbePolicy.refine_gain``).
     storage_options : dict, optional
         fsspec options for URLs.
 
@@ -122,7 +125,13 @@ def probe_task(items: list[tuple[str, str]], manifold: list[bool], config: dict,
         except (ShapeError, FmapflowError) as exc:  # the scan kept it; a probe can skip it
             log.warning("matcher probe: skipping %s (%s)", sid, exc)
     facts = [ShapeFacts(id=str(k), manifold=bool(m)) for k, m in enumerate(manifold)]
-    name = AUTO.choose(facts, shapes)
+    cfg = Config(**config)
+
+    def refined(matcher: str) -> bool:  # would this run refine that matcher's network?
+        return refinement_defaults(replace(cfg, matcher=matcher), manifold)[0] > cfg.basis_size
+
+    name = (AUTO.choose(facts, shapes, refined=refined) if isinstance(AUTO, ProbePolicy)
+            else AUTO.choose(facts, shapes))
     probe = getattr(AUTO, "last", None)
     return {"matcher": name, "probe": probe, "seconds": time.perf_counter() - t0}
 

@@ -299,7 +299,8 @@ def _resolve(client, store: RunStore, cfg: Config, d2: np.ndarray,
     paths = store.meta["shapes"]["paths"]
     pick = spread_indices(d2, AUTO.n_shapes, seed=cfg.seed)
     fut = client.submit(tasks.probe_task, [(ids[k], paths[k]) for k in pick], manifold,
-                        asdict(cfg), dict(store.location.storage_options), pure=False,
+                        asdict(replace(cfg, levels=levels)),
+                        dict(store.location.storage_options), pure=False,
                         key=f"probe-{uuid.uuid4().hex[:8]}")
     res = fut.result()
     store.set_meta(matcher_probe={"matcher": res["matcher"], "seconds": res["seconds"],
