@@ -139,20 +139,24 @@ def test_an_auto_run_keeps_the_probe_in_the_store(tmp_path):
     assert len(probe["shapes"]) == 5 and probe["seconds"] > 0
 
 
-def test_a_refined_matcher_needs_no_margin(monkeypatch):
-    """The probe scores pairwise maps; a matcher whose runs are refined (spectral) wins on
-    the higher score alone, another dearer one only by the margin."""
+def _fixed_probe(monkeypatch, **scores):
+    """The probe made to return these scores; (facts, shapes) of three manifold shapes."""
+    from types import SimpleNamespace
+
     import fmapflow.maps.probe as probe
 
     def fake(shapes, names, **kw):
-        vals = {"rigid": 0.144, "upright": 0.15, "spectral": 0.157}
-        return [probe.ProbeScore(n, 0.5, 0.5, 0.1, vals[n], 3, 0.0) for n in names]
+        return [probe.ProbeScore(n, 0.5, 0.5, 0.1, scores[n], 3, 0.0) for n in names]
 
     monkeypatch.setattr(probe, "probe_matchers", fake)
-    facts = [ShapeFacts(str(k), True) for k in range(3)]
-    from types import SimpleNamespace
+    return ([ShapeFacts(str(k), True) for k in range(3)],
+            [SimpleNamespace(id=str(k)) for k in range(3)])
 
-    shapes = [SimpleNamespace(id=str(k)) for k in range(3)]
+
+def test_a_refined_matcher_needs_no_margin(monkeypatch):
+    """The probe scores pairwise maps; a matcher whose runs are refined (spectral) wins on
+    the higher score alone, another dearer one only by the margin."""
+    facts, shapes = _fixed_probe(monkeypatch, rigid=0.144, upright=0.15, spectral=0.157)
     assert ProbePolicy(["rigid", "upright"]).choose(facts, shapes) == "rigid"
     assert ProbePolicy(["rigid", "spectral"]).choose(facts, shapes) == "spectral"
     assert ProbePolicy(["rigid", "upright", "spectral"]).choose(facts, shapes) == "spectral"
@@ -163,17 +167,7 @@ def test_the_refinement_a_run_would_give_weighs_the_probe(monkeypatch):
     scores pairwise maps.  The SHREC'07 airplanes' probe on this machine (rigid 0.1631,
     upright 0.1956: x1.20, above the 15 % margin) chose the unrefined upright matcher,
     and the run fell from .845 (rigid, refined) to .652 within 0.10."""
-    import fmapflow.maps.probe as probe
-
-    def fake(shapes, names, **kw):
-        vals = {"rigid": 0.1631, "upright": 0.1956, "spectral": 0.17}
-        return [probe.ProbeScore(n, 0.5, 0.5, 0.1, vals[n], 3, 0.0) for n in names]
-
-    monkeypatch.setattr(probe, "probe_matchers", fake)
-    facts = [ShapeFacts(str(k), True) for k in range(3)]
-    from types import SimpleNamespace
-
-    shapes = [SimpleNamespace(id=str(k)) for k in range(3)]
+    facts, shapes = _fixed_probe(monkeypatch, rigid=0.1631, upright=0.1956, spectral=0.17)
     pol = ProbePolicy(["rigid", "upright"])
     assert pol.choose(facts, shapes) == "upright"  # nobody refined: the plain margin
     assert pol.choose(facts, shapes, refined=lambda n: n == "rigid") == "rigid"
