@@ -84,7 +84,12 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
-from fmapflow.config import Config, refined_orthogonal, refinement_defaults  # noqa: E402
+from fmapflow.config import (  # noqa: E402
+    Config,
+    refined_orthogonal,
+    refinement_defaults,
+    refines_matcher,
+)
 from fmapflow.evaluation.datasets import camel_gallop, data_root, shrec07_class  # noqa: E402
 from fmapflow.evaluation.geodesic import geodesic_distances  # noqa: E402
 from fmapflow.evaluation.metrics import (  # noqa: E402
@@ -264,12 +269,9 @@ def choose_class_matcher(meshes, d2, requested: str) -> tuple[str, dict | None]:
     pick = spread_indices(d2, AUTO.n_shapes, seed=Config().seed)
     facts = [shape_facts(m) for m in meshes]
     manifold = [f.manifold for f in facts]
-
-    def refined(matcher):  # as a single-level run would refine it (workflow probe_task)
-        cfg = Config(levels=1, matcher=matcher)
-        return refinement_defaults(cfg, manifold)[0] > cfg.basis_size
-
-    name = AUTO.choose(facts, [meshes[k] for k in pick], refined=refined)
+    single = Config(levels=1)  # as a single-level run weighs it (workflow probe_task)
+    name = AUTO.choose(facts, [meshes[k] for k in pick],
+                       refined=lambda matcher: refines_matcher(single, manifold, matcher))
     return name, getattr(AUTO, "last", None)
 
 

@@ -7,7 +7,7 @@ matches the configuration it started with.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 
 from .errors import InputError
 from .maps.registry import get_matcher, matcher_names
@@ -234,6 +234,16 @@ def refinement_defaults(config: Config, manifold) -> tuple[int, str]:
     rank = ("gap" if manifold_all else "cut") if config.latent_rank is None else \
         config.latent_rank
     return size, rank
+
+
+def refines_matcher(config: Config, manifold, matcher: str | None = None) -> bool:
+    """Whether a run of ``config`` (its ``matcher``, or ``matcher`` in its place) on
+    meshes with these ``manifold`` flags refines its network above ``basis_size``
+    (:func:`refinement_defaults`); the matcher probe weighs its scores by it
+    (:class:`fmapflow.maps.probe.ProbePolicy`)."""
+    if matcher is not None:
+        config = replace(config, matcher=matcher)
+    return refinement_defaults(config, manifold)[0] > config.basis_size
 
 
 def stored_network_size(config: dict) -> int:

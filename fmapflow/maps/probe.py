@@ -233,13 +233,15 @@ class ProbePolicy(MatcherPolicy):
         self.options = options
         self.last: dict | None = None
 
-    def margin_of(self, name: str) -> float:
+    def margin_of(self, name: str, refined: Callable[[str], bool] | None = None) -> float:
         """The margin a dearer matcher must beat: none for a matcher whose runs are
-        refined (:attr:`~fmapflow.maps.matcher.Matcher.refine_size`), because the probe
+        refined (``refined(name)`` where the run says, else the matcher's
+        :attr:`~fmapflow.maps.matcher.Matcher.refine_size`), because the probe
         scores the pairwise maps and the refinement adds what it cannot see.  Measured on
         SHREC'07 humans (2 groups): spectral 0.157 against rigid 0.144 on the probe, but
         the network within 0.10 .753 / .670 (same group / across) against .341 / .278."""
-        return 0.0 if get_matcher(name).refine_size > 0 else self.margin
+        refines = refined(name) if refined is not None else get_matcher(name).refine_size > 0
+        return 0.0 if refines else self.margin
 
     def candidates(self, facts: Sequence[ShapeFacts]) -> list[str]:
         order = self.preference or ("rigid", "upright", "spectral")
@@ -277,8 +279,8 @@ class ProbePolicy(MatcherPolicy):
                                   and refined(s.matcher) else 0.0) for s in scores}
         chosen = scores[0]
         for s in scores[1:]:  # cheapest first: a dearer matcher must be clearly better
-            if (s.score * lift[s.matcher]
-                    > chosen.score * lift[chosen.matcher] * (1.0 + self.margin_of(s.matcher))):
+            need = 1.0 + self.margin_of(s.matcher, refined)
+            if s.score * lift[s.matcher] > chosen.score * lift[chosen.matcher] * need:
                 chosen = s
         self.last = {"chosen": chosen.matcher, "shapes": [s.id for s in shapes],
                      "scores": [s.as_dict() for s in scores],

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from distributed import get_worker
 
-from ..config import Config, keeps_solved_network, refined_orthogonal, refinement_defaults
+from ..config import Config, keeps_solved_network, refined_orthogonal, refines_matcher
 from ..errors import FmapflowError, InputError, ShapeError
 from ..geometry import compute_basis, load_shape, sample_vertices
 from ..geometry.descriptors import d2_descriptor
@@ -126,12 +126,9 @@ def probe_task(items: list[tuple[str, str]], manifold: list[bool], config: dict,
             log.warning("matcher probe: skipping %s (%s)", sid, exc)
     facts = [ShapeFacts(id=str(k), manifold=bool(m)) for k, m in enumerate(manifold)]
     cfg = Config(**config)
-
-    def refined(matcher: str) -> bool:  # would this run refine that matcher's network?
-        return refinement_defaults(replace(cfg, matcher=matcher), manifold)[0] > cfg.basis_size
-
-    name = (AUTO.choose(facts, shapes, refined=refined) if isinstance(AUTO, ProbePolicy)
-            else AUTO.choose(facts, shapes))
+    name = (AUTO.choose(facts, shapes,
+                        refined=lambda matcher: refines_matcher(cfg, manifold, matcher))
+            if isinstance(AUTO, ProbePolicy) else AUTO.choose(facts, shapes))
     probe = getattr(AUTO, "last", None)
     return {"matcher": name, "probe": probe, "seconds": time.perf_counter() - t0}
 
