@@ -56,8 +56,8 @@ GUIDED_CANDIDATES = 20
 
 
 def resolve_conversion(config: Mapping, conversion: str = "auto") -> str:
-    """The conversion ``conversion`` means for a run of ``config``: "embedding" or
-    "guided" (InputError for an unknown name)."""
+    """The conversion ``conversion`` means for a run of ``config``: "embedding", "guided"
+    or "deformed" (InputError for an unknown name)."""
     if conversion not in CONVERSIONS:
         raise InputError(f"unknown point-map conversion {conversion!r}: use one of "
                          f"{', '.join(CONVERSIONS)}")
