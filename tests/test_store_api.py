@@ -158,6 +158,26 @@ def test_guided_point_maps_beat_the_embedding_alone(run):
         assert acc["network"] >= acc["network (embedding)"] + 0.03
 
 
+def test_soups_are_mapped_part_to_part(run, monkeypatch):
+    # the generated chairs are polygon soups: the default conversion snaps each part onto
+    # its counterpart (fit_components).  Taking every shape for one component turns that
+    # step off; measured on this run within 0.05 (same group / across): .809 / .497
+    # with it, .571 / .342 without
+    from fmapflow.demos.score import score_generated
+    from fmapflow.geometry.mesh import Shape
+
+    def score():
+        res = score_generated(run, run.parent / "coll" / "truth", n_pairs=12,
+                              n_vertices=200, baseline=False)
+        return {cat: res[cat]["network"]["within_0.05"] for cat in res}
+
+    fitted = score()
+    monkeypatch.setattr(Shape, "n_components", property(lambda self: 1))
+    whole = score()
+    for cat in fitted:
+        assert fitted[cat] >= whole[cat] + 0.08, (cat, fitted[cat], whole[cat])
+
+
 def test_without_meshes_point_maps_fall_back_to_the_embedding(run, monkeypatch, caplog):
     st = fmapflow.open_store(run)
     a, b = st.ids[0], st.ids[3]

@@ -286,7 +286,9 @@ _CONVERSION_HELP = (
     "the network's spectral (or latent) coordinates; guided = of the 20 nearest in them, "
     "the one nearest to where the run's matcher's alignment puts the point (needs the input "
     "meshes); deformed = guided, the alignment first bent onto the target within the "
-    "network's shortlists (0.1-0.3 s more per pair); auto (default) = deformed for runs of "
+    "network's shortlists (0.1-0.3 s more per pair), and between two polygon soups each "
+    "part then mapped box to box onto the part it mostly lands in; auto (default) = "
+    "deformed for runs of "
     "the rigid and upright matchers without user correspondences, else embedding. Within "
     "0.10 on generated chairs deformed beat the embedding by 1.1-2.5 points and `fmapflow "
     "match` by 0.3-2.9; on SHREC'07 airplane and fourleg the embedding by 0.3-5.0")

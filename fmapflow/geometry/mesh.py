@@ -220,13 +220,22 @@ class Shape:
     @cached_property
     def n_components(self) -> int:
         """Number of connected components, faces being connected through shared vertices."""
+        return int(self.component_labels.max()) + 1 if self.n_vertices else 0
+
+    @cached_property
+    def component_labels(self) -> np.ndarray:
+        """Connected component of every vertex, int64 array (n_vertices,), numbered from 0
+        (faces are connected through shared vertices; a vertex in no face is its own
+        component).  The parts of a polygon soup."""
         f = self.faces
         rows = np.repeat(np.arange(self.n_faces), 3)
         inc = sp.csr_matrix(
             (np.ones(f.size), (rows, f.ravel())), shape=(self.n_faces, self.n_vertices)
         )
-        n, _ = connected_components(inc.T @ inc, directed=False)
-        return int(n)
+        _, labels = connected_components(inc.T @ inc, directed=False)
+        labels = labels.astype(np.int64)
+        labels.flags.writeable = False
+        return labels
 
     def map_face_values(self, values: np.ndarray) -> np.ndarray:
         """Per-face values given in file order -> values for ``self.faces``.

@@ -1,6 +1,7 @@
 """Functional correspondences, pairwise initial maps (rigid, upright, spectral), fmap <-> point map
 conversion."""
 
+from .components import fit_components
 from .correspondence import (
     PointCorrespondences,
     functional_correspondences,
@@ -9,6 +10,7 @@ from .correspondence import (
     read_point_correspondences,
     write_point_correspondences,
 )
+from .deform import deform_prior
 from .functional import part_correspondences, point_correspondences
 from .initial import (
     dense_maps,
@@ -36,6 +38,8 @@ __all__ = [
     "align_pairs",
     "align_upright",
     "align_upright_pairs",
+    "deform_prior",
+    "fit_components",
     "fmap_to_pointmap",
     "guided_pointmap",
     "functional_correspondences",

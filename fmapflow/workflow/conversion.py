@@ -13,7 +13,10 @@ latent functions ``Phi Y^+`` (a refined one, the conversion the refinement itsel
   (:func:`fmapflow.maps.pointmap.guided_pointmap`).  It needs the input meshes.
 * ``"deformed"``: guided, by the alignment bent onto the target by a smooth displacement
   field fitted within the network's shortlists (:func:`fmapflow.maps.deform.deform_prior`);
-  0.1-0.3 s more per pair.
+  0.1-0.3 s more per pair.  Between two polygon soups, each source component that lands
+  mostly in one target component is then mapped onto it box to box, to the same relative
+  position (:func:`fmapflow.maps.components.fit_components`); a shape of one component is
+  left as it is.
 * ``"auto"``: deformed for the runs of a spatial matcher
   (:attr:`fmapflow.maps.matcher.Matcher.spatial`: rigid, upright) that were not given the
   user's correspondences, else embedding.
@@ -38,6 +41,7 @@ from ..config import stored_refined
 from ..errors import InputError
 from ..geometry.mesh import Shape
 from ..log import get_logger
+from ..maps.components import fit_components
 from ..maps.deform import deform_prior
 from ..maps.pointmap import fmap_to_pointmap, guided_pointmap
 from ..maps.registry import MATCHERS
@@ -143,8 +147,15 @@ def convert_rows(st, source: str, target: str, rows: np.ndarray, conversion: str
                if mode == "deformed" else None)
     prior, points, unit = guide
     if mode == "deformed":
-        prior = deform_prior(prior / unit, points / unit, *emb, *rev)[rows] * unit
-        emb = (emb[0][rows], emb[1])
+        prior = deform_prior(prior / unit, points / unit, *emb, *rev) * unit
+        src, tgt = st.checked_mesh(source), st.checked_mesh(target)
+        if source != target and src.n_components > 1 and tgt.n_components > 1:
+            # two soups: each part snapped onto its counterpart (the whole map is needed,
+            # a part votes with all its points)
+            image = guided_pointmap(*emb, prior, points, candidates=GUIDED_CANDIDATES)
+            return fit_components(prior, points, image, src.component_labels,
+                                  tgt.component_labels)[0][rows]
+        prior, emb = prior[rows], (emb[0][rows], emb[1])
     return guided_pointmap(*emb, prior, points, candidates=GUIDED_CANDIDATES)
 
 

@@ -1,0 +1,140 @@
+"""Component-wise fit of a point map between two polygon soups.
+
+A man-made shape from an online repository is usually a *soup*: a union of closed parts
+(boards, legs, rails, slats) that touch without being welded, so each connected component
+is a part or a piece of one.  Once a smooth point map (:func:`fmapflow.maps.deform.deform_prior`
+and the guided pick) sends most of a source component into one target component, the best
+guess for where each of its points goes is the same relative position in that
+component: the point at 30 % of a leg's height maps to 30 % of the other leg's height,
+however much longer, thicker or shifted the other leg is.  A smooth field cannot say so
+where two chairs differ by a part's proportions (a thinner rail, a taller back slat):
+its kernel bends neighbouring parts together.
+
+:func:`fit_components` therefore replaces the map of every source component that lands
+mostly (``share``) in one target component by the per-axis affine map between their
+axis-aligned boxes in the common (aligned) frame, and takes the nearest vertex of that
+component.  The other components keep the map they had: a component split across
+several target components (five slats facing a solid panel and two posts) has no single
+counterpart.
+
+It is the last step of ``fmapflow transfer --conversion deformed`` between two soups
+(:mod:`fmapflow.workflow.conversion`); shapes of one component are left alone.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+__all__ = ["fit_components"]
+
+
+def _members(labels: np.ndarray, n: int) -> list[np.ndarray]:
+    """Indices of each of the ``n`` labels (one sort, not one scan per label)."""
+    order = np.argsort(labels, kind="stable")
+    bounds = np.searchsorted(labels[order], np.arange(n + 1))
+    return [order[bounds[k] : bounds[k + 1]] for k in range(n)]
+
+
+def fit_components(
+    positions: np.ndarray,
+    points_tgt: np.ndarray,
+    image: np.ndarray,
+    labels_src: np.ndarray,
+    labels_tgt: np.ndarray,
+    *,
+    share: float = 0.7,
+    clamp: float = 10.0,
+    body_share: float = 0.5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Source components snapped onto the target component most of each maps to.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (n_src, 3)
+        Every source point placed in the target's frame (an aligned, possibly deformed
+        prior); NaN rows (no placement) neither vote nor move.
+    points_tgt : ndarray, shape (n_tgt, 3)
+        Target points, same frame.
+    image : ndarray of int, shape (n_src,)
+        The current map: a target row per source point, -1 for none.
+    labels_src, labels_tgt : ndarray of int, shapes (n_src,) and (n_tgt,)
+        Connected component of every point
+        (:attr:`fmapflow.geometry.mesh.Shape.component_labels`).
+    share : float
+        Fraction of a source component's points (of those with an image) that must land
+        in one target component for it to be fitted there (0.65-0.8 measured alike on
+        generated chairs; 0.5 and 0.9 lost 0.3-0.7 points within 0.10).
+    clamp : float
+        Largest stretch (and ``1 / clamp`` the largest shrink) of a box axis; a flat
+        component (extent 0 on an axis) is not stretched along it.  A larger stretch
+        is clamped, not refused: a thin back rail facing a solid panel is spread over the
+        panel as far as the clamp lets it.  Measured within 0.10 on generated chairs (120,
+        seed 0, 60 pairs, same group / across): clamping at 2 .883 / .854, at 5 .895 /
+        .873, at 10 .909 / .878, no clamp .913 / .878 (before this rule and
+        ``body_share``: refusing stretches over 3 .882 / .854, clamping at 3 .886 / .862).
+    body_share : float
+        A target component into which two or more source components land that hold
+        more than this fraction of the source's points is taken for a welded body, not a
+        part, and nothing is fitted onto it.
+
+    Returns
+    -------
+    image : ndarray of int64, shape (n_src,)
+        The map, refitted on the fitted components.
+    fitted : ndarray of bool, shape (n_src,)
+        The source points whose component was fitted.
+    """
+    y = np.asarray(positions, dtype=float)
+    pt = np.asarray(points_tgt, dtype=float)
+    img = np.asarray(image, dtype=np.int64)
+    ls, lt = np.asarray(labels_src, dtype=np.int64), np.asarray(labels_tgt, dtype=np.int64)
+    n_s, n_t = y.shape[0], pt.shape[0]
+    if y.shape != (n_s, 3) or pt.shape != (n_t, 3):
+        raise ValueError(f"positions {y.shape} and points_tgt {pt.shape} must be (n, 3)")
+    if img.shape != (n_s,) or ls.shape != (n_s,) or lt.shape != (n_t,):
+        raise ValueError(f"image {img.shape}, labels_src {ls.shape} and labels_tgt "
+                         f"{lt.shape} must have one entry per point ({n_s} / {n_t})")
+    if not 0.5 < share <= 1.0 or clamp < 1.0 or not 0.0 < body_share <= 1.0:
+        raise ValueError("share must be in (0.5, 1] (one target component at most), "
+                         "clamp >= 1 and body_share in (0, 1]")
+    if (ls < 0).any() or (lt < 0).any() or ((img < -1) | (img >= n_t)).any():
+        raise ValueError("labels must be >= 0 and image in [-1, n_tgt)")
+    out, fitted = img.copy(), np.zeros(n_s, dtype=bool)
+    voter = (img >= 0) & np.isfinite(y).all(axis=1)
+    if n_t == 0 or not voter.any():
+        return out, fitted
+    n_cs, n_ct = int(ls.max()) + 1, int(lt.max()) + 1
+    votes = sp.coo_matrix((np.ones(int(voter.sum())), (ls[voter], lt[img[voter]])),
+                          shape=(n_cs, n_ct)).tocsr()
+    best = np.asarray(votes.argmax(axis=1)).ravel()
+    top = np.asarray(votes.max(axis=1).todense()).ravel()
+    total = np.bincount(ls[voter], minlength=n_cs)
+    chosen = np.flatnonzero((total > 0) & (top >= share * np.maximum(total, 1)))
+    # several components that make up most of the source, all landing in one target
+    # component: that is a welded body, not a part (one-to-one fits stay allowed)
+    into = np.bincount(best[chosen], minlength=n_ct)
+    mass = np.bincount(best[chosen], weights=total[chosen], minlength=n_ct)
+    body = (into >= 2) & (mass > body_share * voter.sum())
+    chosen = chosen[~body[best[chosen]]]
+    if chosen.size == 0:
+        return out, fitted
+    src_members, tgt_members = _members(ls, n_cs), _members(lt, n_ct)
+    trees: dict[int, cKDTree] = {}
+    for c in chosen:
+        d = int(best[c])
+        ic = src_members[c][voter[src_members[c]]]
+        jd = tgt_members[d]
+        ys, yt = y[ic], pt[jd]
+        lo_s, hi_s, lo_t, hi_t = ys.min(0), ys.max(0), yt.min(0), yt.max(0)
+        ext_s, ext_t = hi_s - lo_s, hi_t - lo_t
+        flat = ext_s <= 1e-9 * max(float(ext_t.max()), 1e-300)
+        scale = np.where(flat, 1.0, ext_t / np.where(flat, 1.0, ext_s))
+        scale = np.clip(scale, 1.0 / clamp, clamp)
+        z = (ys - (lo_s + hi_s) / 2) * scale + (lo_t + hi_t) / 2
+        if d not in trees:
+            trees[d] = cKDTree(yt)
+        out[ic] = jd[trees[d].query(z)[1]]
+        fitted[ic] = True
+    return out, fitted
