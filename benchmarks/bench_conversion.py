@@ -1,4 +1,4 @@
-"""Benchmark: point maps of the network by the embedding alone, guided, and deformed.
+"""Benchmark: point maps of the network by the embedding alone, guided, deformed, by parts.
 
 Generated chairs (``fmapflow generate``; several seeds, two and three levels) are run with
 the defaults (rigid matcher, or the one a case names; unrefined above one level) and
@@ -6,13 +6,15 @@ scored against the generator's ground truth (``fmapflow.demos.score.score_genera
 random pairs within a level-1 group and across groups, Euclidean error / sqrt(target
 area)).  Columns, all on the same pairs and vertices:
 
-* ``network``: ``fmapflow transfer`` with its default conversion, deformed here: of the 20
-  target vertices nearest in the network's spectral embedding, the one nearest to the
-  matcher's alignment of the vertex, bent onto the target within the network's shortlists
-  (:func:`fmapflow.maps.deform.deform_prior`);
+* ``network``: ``fmapflow transfer`` with its default conversion, parts here: the
+  deformed map below, then each part of the source soup mapped box to box onto the target
+  part it mostly lands in (:func:`fmapflow.maps.components.fit_components`);
+* ``network (deformed)``: of the 20 target vertices nearest in the network's spectral
+  embedding, the one nearest to the matcher's alignment of the vertex, bent onto the
+  target within the network's shortlists (:func:`fmapflow.maps.deform.deform_prior`);
 * ``network (guided)``: the same with the alignment as it is
   (:func:`fmapflow.maps.pointmap.guided_pointmap`);
-* ``network (embedding)``: the nearest in the embedding alone (the conversion before);
+* ``network (embedding)``: the nearest in the embedding alone (the first conversion);
 * ``match``: the rigid matcher alone (``fmapflow match``), the network's input;
 * ``pairwise (1)``: the least-squares map of the pair's own 60 matched samples.
 
@@ -49,8 +51,9 @@ import numpy as np  # noqa: E402
 from fmapflow import open_store  # noqa: E402
 from fmapflow.demos.score import score_generated  # noqa: E402
 
-METHODS = ("network", "network (embedding)", "match", "pairwise (1)", "network (guided)")
-CONVERSIONS = ("embedding", "guided", "deformed")
+METHODS = ("network", "network (embedding)", "match", "pairwise (1)", "network (guided)",
+           "network (deformed)")
+CONVERSIONS = ("embedding", "guided", "deformed", "parts")
 
 
 def build(work: Path, count: int, levels: int, seed: int, group_size: int,
@@ -128,7 +131,7 @@ def main(argv=None) -> int:
         store = build(args.work, count, levels, seed, gs, matcher[0] if matcher else None)
         acc = score_generated(store, args.work / f"chairs_{count}_s{seed}" / "truth",
                               n_pairs=args.pairs, n_vertices=args.vertices, seed=0,
-                              conversions=("guided",))
+                              conversions=("guided", "deformed"))
         row: dict = {"count": count, "levels": levels, "seed": seed, "group_size": gs,
                      "conversion": open_store(store).point_conversion(), "accuracy": {}}
         print(f"{count} chairs, seed {seed}, {levels} levels (conversion "
@@ -142,6 +145,8 @@ def main(argv=None) -> int:
             row["accuracy"][cat]["network - embedding"] = net - emb
             row["accuracy"][cat]["network - guided"] = (
                 net - ms["network (guided)"]["within_0.10"])
+            row["accuracy"][cat]["network - deformed"] = (
+                net - ms["network (deformed)"]["within_0.10"])
             print(f"  {cat:14s} " + "  ".join(f"{m} {ms[m]['within_0.10']:.3f}/"
                                               f"{ms[m]['within_0.05']:.3f}"
                                               for m in METHODS if m in ms)

@@ -145,7 +145,7 @@ def main(argv=None) -> int:
     ap.add_argument("--run-args", default="", help="extra options of `fmapflow run`")
     ap.add_argument("--tag", default="default", help="name of this run in the JSON")
     ap.add_argument("--conversions", nargs="+", default=["auto"],
-                    choices=("auto", "embedding", "guided", "deformed"),
+                    choices=("auto", "embedding", "guided", "deformed", "parts"),
                     help="point-map conversions of `fmapflow transfer` to score")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/shrec07_run.json"))
     args = ap.parse_args(argv)

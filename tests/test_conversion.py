@@ -18,18 +18,18 @@ from fmapflow.workflow.conversion import (
 
 
 @pytest.mark.parametrize(("matcher", "refine", "expect"), [
-    ("rigid", 0, "deformed"),
-    ("upright", 0, "deformed"),
-    ("rigid", 60, "deformed"),
+    ("rigid", 0, "parts"),
+    ("upright", 0, "parts"),
+    ("rigid", 60, "parts"),
     ("spectral", 0, "embedding"),    # an intrinsic matcher's map is no spatial prior
     ("spectral", 60, "embedding"),
     ("some-plugin", 0, "embedding"),  # unknown here: no prior assumed
-    ("rigid", None, "deformed"),
+    ("rigid", None, "parts"),
 ])
 def test_auto_follows_the_matcher_and_the_refinement(matcher, refine, expect):
     cfg = {"matcher": matcher, "basis_size": 30, "refine_size": refine}
     assert resolve_conversion(cfg) == expect
-    for explicit in ("embedding", "guided", "deformed"):
+    for explicit in ("embedding", "guided", "deformed", "parts"):
         assert resolve_conversion(cfg, explicit) == explicit
     with pytest.raises(InputError, match="unknown point-map conversion 'nearest'"):
         resolve_conversion(cfg, "nearest")
@@ -41,7 +41,7 @@ def test_auto_leaves_runs_on_user_correspondences_to_the_embedding():
            "correspondences": "pairs.csv"}
     assert resolve_conversion(cfg) == "embedding"
     assert resolve_conversion(cfg, "guided") == "guided"
-    assert resolve_conversion({"matcher": "rigid", "basis_size": 30}) == "deformed"
+    assert resolve_conversion({"matcher": "rigid", "basis_size": 30}) == "parts"
 
 
 def test_embeddings_are_the_networks_coordinates():

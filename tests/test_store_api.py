@@ -5,8 +5,9 @@
 * the API's maps are the network's: ``functional_map = Y_t^+ Y_s``, ``transfer`` is the
   nearest neighbour of the mapped spectral coordinates (``conversion="embedding"``) or
   of the 20 nearest the one nearest to the matcher's alignment (``"guided"``), and by
-  default in this rigid run (``"deformed"``) the images do not depend on the vertices
-  asked with them and map better than the embedding; ``pointwise_map`` agrees, the CLI
+  default in this rigid run (``"parts"``) the images do not depend on the vertices
+  asked with them and map better than the embedding (and, these chairs being polygon
+  soups, than ``"deformed"``, which stops before the part fit); ``pointwise_map`` agrees, the CLI
   prints the same ids; without its meshes the default falls back to the embedding;
 * the stored basis is mass-orthonormal where the basis lives on the vertices only;
 * stores of format version 1 (no mass, no dimension names) still read;
@@ -120,7 +121,7 @@ def test_functional_map_and_transfer_are_the_networks(run):
     assert (dense[vids_a] >= 0).all()
     # guided: of the 20 nearest rows, the one nearest in space to where the run's matcher
     # sends the vertex
-    assert st.point_conversion() == "deformed"
+    assert st.point_conversion() == "parts"
     assert st.point_conversion("embedding") == "embedding"
     short = np.argsort(d, axis=1)[:, :20]
     mesh_a, mesh_b = st.mesh(a), st.mesh(b)
@@ -136,9 +137,10 @@ def test_functional_map_and_transfer_are_the_networks(run):
     guided = st.transfer(a, b, verts, conversion="guided")
     np.testing.assert_array_equal(guided, vids_b[short[np.arange(len(verts)), pick]])
     np.testing.assert_array_equal(st.pointwise_map(a, b, conversion="guided")[verts], guided)
-    # the default (deformed): an image does not depend on the vertices asked with it
+    # the default (parts: deformed, then part onto part): an image does not depend on the
+    # vertices asked with it
     deformed = st.transfer(a, b, verts)
-    np.testing.assert_array_equal(deformed, st.transfer(a, b, verts, conversion="deformed"))
+    np.testing.assert_array_equal(deformed, st.transfer(a, b, verts, conversion="parts"))
     np.testing.assert_array_equal(st.pointwise_map(a, b)[verts], deformed)
     np.testing.assert_array_equal(st.transfer(a, b, verts[::-3]), deformed[::-3])
     with pytest.raises(InputError, match="conversion"):
@@ -158,24 +160,23 @@ def test_guided_point_maps_beat_the_embedding_alone(run):
         assert acc["network"] >= acc["network (embedding)"] + 0.03
 
 
-def test_soups_are_mapped_part_to_part(run, monkeypatch):
-    # the generated chairs are polygon soups: the default conversion snaps each part onto
-    # its counterpart (fit_components).  Taking every shape for one component turns that
-    # step off; measured on this run within 0.05 (same group / across): .809 / .497
-    # with it, .571 / .342 without
+def test_soups_are_mapped_part_to_part(run):
+    # the generated chairs are polygon soups: the default conversion (parts) snaps each
+    # part onto its counterpart, "deformed" stops before.  Measured on this run within
+    # 0.05 (same group / across): .809 / .497 against .571 / .342
     from fmapflow.demos.score import score_generated
-    from fmapflow.geometry.mesh import Shape
 
-    def score():
-        res = score_generated(run, run.parent / "coll" / "truth", n_pairs=12,
-                              n_vertices=200, baseline=False)
-        return {cat: res[cat]["network"]["within_0.05"] for cat in res}
-
-    fitted = score()
-    monkeypatch.setattr(Shape, "n_components", property(lambda self: 1))
-    whole = score()
-    for cat in fitted:
-        assert fitted[cat] >= whole[cat] + 0.08, (cat, fitted[cat], whole[cat])
+    res = score_generated(run, run.parent / "coll" / "truth", n_pairs=12, n_vertices=200,
+                          baseline=False, conversions=("deformed",))
+    for cat in res:
+        parts, smooth = (res[cat][m]["within_0.05"] for m in ("network", "network (deformed)"))
+        assert parts >= smooth + 0.08, (cat, parts, smooth)
+    # and it is a step of its own: these two soups' maps differ
+    st = fmapflow.open_store(run)
+    a, b = st.ids[0], st.ids[1]
+    assert st.mesh(a).n_components > 1 and st.mesh(b).n_components > 1
+    verts = st.vertex_ids(a)[::5]
+    assert (st.transfer(a, b, verts) != st.transfer(a, b, verts, conversion="deformed")).any()
 
 
 def test_without_meshes_point_maps_fall_back_to_the_embedding(run, monkeypatch, caplog):
@@ -200,6 +201,8 @@ def test_without_meshes_point_maps_fall_back_to_the_embedding(run, monkeypatch, 
         st.transfer(a, b, verts, conversion="guided")
     with pytest.raises(InputError, match="deformed conversion needs the input meshes"):
         st.transfer(a, b, verts, conversion="deformed")
+    with pytest.raises(InputError, match="parts conversion needs the input meshes"):
+        st.transfer(a, b, verts, conversion="parts")
 
 
 def test_the_cli_prints_the_api_ids(run, capsys):
@@ -302,7 +305,7 @@ def test_guided_point_maps_keep_file_ids_and_rows_apart(tmp_path):
                        config=Config(levels=1, matcher="rigid", basis_size=10, samples=30,
                                      refine_size=0))
     st = fmapflow.open_store(store)
-    assert st.point_conversion() == "deformed"
+    assert st.point_conversion() == "parts"
     a, b = "s0", "s2"
     vids_a, vids_b = st.vertex_ids(a), st.vertex_ids(b)
     assert vids_a[0] == 1 and vids_b[0] == 1
@@ -318,6 +321,9 @@ def test_guided_point_maps_keep_file_ids_and_rows_apart(tmp_path):
     pick = np.linalg.norm(mesh_b.vertices[short] - prior[:, None], axis=-1).argmin(axis=1)
     np.testing.assert_array_equal(st.transfer(a, b, verts, conversion="guided"),
                                   short[np.arange(len(verts)), pick] + 1)
+    # shapes of one component: parts is deformed
+    np.testing.assert_array_equal(st.transfer(a, b, verts),
+                                  st.transfer(a, b, verts, conversion="deformed"))
     with pytest.raises(InputError, match="removed"):
         st.transfer(a, b, [0])
 

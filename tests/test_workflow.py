@@ -491,7 +491,7 @@ def test_refined_run_is_exactly_consistent_and_maps_well(client, chairs, finishe
     assert st.config["refine_size"] == 30
     # rigid and upright runs, refined or not, convert with the matcher's alignment
     assert st.config["matcher"] in ("rigid", "upright")  # auto's choice here
-    assert st.point_conversion() == "deformed"
+    assert st.point_conversion() == "parts"
     net = st.network
     assert net.Y.shape[1:] == (30, 30) and net.latent_dim == 30
     g1 = RunStore(store).marker("levels/1/0")["summary"]

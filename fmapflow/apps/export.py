@@ -266,7 +266,7 @@ def export_run(store, out, *, pairs=None, to: str | None = None, all_pairs: bool
         The shape whose colour field is carried (default: the first exported shape).
     coseg : path, optional
         A ``fmapflow coseg --out`` folder: also ``meshes/<id>.coseg.ply``.
-    conversion : {"auto", "embedding", "guided", "deformed"}
+    conversion : {"auto", "embedding", "guided", "deformed", "parts"}
         How the point maps are taken from the network
         (:meth:`fmapflow.workflow.stored.StoredNetwork.transfer`); ``export.json`` records
         the one used.

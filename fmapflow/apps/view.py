@@ -200,8 +200,8 @@ def build_view(store, out, *, coseg=None, template: str | None = None, max_shape
         Seed of the shape and vertex choices.
     conversion : str
         Point-map conversion of the images (:mod:`fmapflow.workflow.conversion`): the
-        default "guided" costs ~0.02 s per pair, "deformed" (``fmapflow transfer``'s
-        default for rigid runs) ~0.2 s, too slow for the 552 pairs of 24 viewers.
+        default "guided" costs ~0.02 s per pair, "parts" (``fmapflow transfer``'s
+        default for rigid runs) ~0.3 s, too slow for the 552 pairs of 24 viewers.
     """
     t0 = time.perf_counter()
     st = _store(store)

@@ -286,12 +286,12 @@ _CONVERSION_HELP = (
     "the network's spectral (or latent) coordinates; guided = of the 20 nearest in them, "
     "the one nearest to where the run's matcher's alignment puts the point (needs the input "
     "meshes); deformed = guided, the alignment first bent onto the target within the "
-    "network's shortlists (0.1-0.3 s more per pair), and between two polygon soups each "
-    "part then mapped box to box onto the part it mostly lands in; auto (default) = "
-    "deformed for runs of "
-    "the rigid and upright matchers without user correspondences, else embedding. Within "
-    "0.10 on generated chairs deformed beat the embedding by 1.1-2.5 points and `fmapflow "
-    "match` by 0.3-2.9; on SHREC'07 airplane and fourleg the embedding by 0.3-5.0")
+    "network's shortlists (0.1-0.3 s more per pair); parts = deformed, then between two "
+    "polygon soups each part mapped box to box onto the part it mostly lands in (shapes of "
+    "one component: deformed); auto (default) = parts for runs of the rigid and upright "
+    "matchers without user correspondences, else embedding. Within 0.10 on generated "
+    "chairs parts beat `fmapflow match` by 3.9-7.3 points (deformed by 0.3-2.9); on "
+    "SHREC'07 airplane and fourleg deformed beat the embedding by 0.3-5.0")
 
 
 def _add_transfer(sub) -> None:
@@ -549,7 +549,7 @@ def _add_view(sub) -> None:
                    help="faces a viewer draws at most (default %(default)s)")
     v.add_argument("--conversion", choices=CONVERSIONS, default="guided",
                    help="point-map conversion of the images (default guided: ~0.02 s a pair; "
-                   "deformed, `fmapflow transfer`'s default for rigid runs, ~0.2 s a pair); "
+                   "parts, `fmapflow transfer`'s default for rigid runs, ~0.3 s a pair); "
                    "see `fmapflow transfer --help`")
     v.add_argument("--serve", action="store_true",
                    help="then serve DIR over HTTP on 127.0.0.1 and print the URL (Ctrl-C stops)")

@@ -5,7 +5,7 @@ and across groups), random vertices, the image through the network's map against
 generator's true correspondence, Euclidean error over sqrt(target area).  The baselines
 from the same run are the pairwise least-squares map (1) of the pair's own automatic
 correspondences (the initial map), the matcher's own dense map (``fmapflow match``) and,
-when the network's point maps use the matcher's alignment (guided or deformed,
+when the network's point maps use the matcher's alignment (guided, deformed or parts,
 :meth:`~fmapflow.workflow.stored.StoredNetwork.transfer`), the network's maps by their
 embedding alone.
 """

@@ -13,11 +13,12 @@ latent functions ``Phi Y^+`` (a refined one, the conversion the refinement itsel
   (:func:`fmapflow.maps.pointmap.guided_pointmap`).  It needs the input meshes.
 * ``"deformed"``: guided, by the alignment bent onto the target by a smooth displacement
   field fitted within the network's shortlists (:func:`fmapflow.maps.deform.deform_prior`);
-  0.1-0.3 s more per pair.  Between two polygon soups, each source component that lands
-  mostly in one target component is then mapped onto it box to box, to the same relative
-  position (:func:`fmapflow.maps.components.fit_components`); a shape of one component is
-  left as it is.
-* ``"auto"``: deformed for the runs of a spatial matcher
+  0.1-0.3 s more per pair.
+* ``"parts"``: deformed, and then between two polygon soups each source component that
+  lands mostly in one target component mapped onto it box to box, to the same relative
+  position (:func:`fmapflow.maps.components.fit_components`); between shapes of one
+  component it is deformed.
+* ``"auto"``: parts for the runs of a spatial matcher
   (:attr:`fmapflow.maps.matcher.Matcher.spatial`: rigid, upright) that were not given the
   user's correspondences, else embedding.
 
@@ -53,15 +54,15 @@ __all__ = ["CONVERSIONS", "GUIDED_CANDIDATES", "alignment_prior", "convert_rows"
 log = get_logger("fmapflow.workflow")
 
 #: The point-map conversions of :meth:`fmapflow.workflow.stored.StoredNetwork.transfer`.
-CONVERSIONS = ("auto", "embedding", "guided", "deformed")
+CONVERSIONS = ("auto", "embedding", "guided", "deformed", "parts")
 
 #: Shortlist of the guided conversion: 10 and 20 measured alike on generated chairs.
 GUIDED_CANDIDATES = 20
 
 
 def resolve_conversion(config: Mapping, conversion: str = "auto") -> str:
-    """The conversion ``conversion`` means for a run of ``config``: "embedding", "guided"
-    or "deformed" (InputError for an unknown name)."""
+    """The conversion ``conversion`` means for a run of ``config``: "embedding", "guided",
+    "deformed" or "parts" (InputError for an unknown name)."""
     if conversion not in CONVERSIONS:
         raise InputError(f"unknown point-map conversion {conversion!r}: use one of "
                          f"{', '.join(CONVERSIONS)}")
@@ -70,7 +71,7 @@ def resolve_conversion(config: Mapping, conversion: str = "auto") -> str:
     if config.get("correspondences"):  # the user's correspondences replaced the matcher's
         return "embedding"
     matcher = MATCHERS.get(str(config.get("matcher")))
-    return "deformed" if matcher is not None and matcher.spatial else "embedding"
+    return "parts" if matcher is not None and matcher.spatial else "embedding"
 
 
 def network_embeddings(evecs_src: np.ndarray, evecs_tgt: np.ndarray, *,
@@ -128,7 +129,8 @@ def convert_rows(st, source: str, target: str, rows: np.ndarray, conversion: str
     :meth:`~fmapflow.workflow.stored.StoredNetwork.transfer_rows`."""
     mode = resolve_conversion(st.config, conversion)
     bs, bt = st.basis(source), st.basis(target)
-    every = np.arange(bs.n_vertices) if mode == "deformed" else rows
+    bent = mode in ("deformed", "parts")
+    every = np.arange(bs.n_vertices) if bent else rows
     guide = (_prior(st, source, target, every, explicit=conversion != "auto", mode=mode)
              if mode != "embedding" and rows.size else None)
     if stored_refined(st.config):
@@ -144,12 +146,13 @@ def convert_rows(st, source: str, target: str, rows: np.ndarray, conversion: str
             return fmap_to_pointmap(X, bs.evecs[rows], bt.evecs, method="nn")
         emb = network_embeddings(bs.evecs[every], bt.evecs, X=X)
         rev = (network_embeddings(bt.evecs, bs.evecs, X=st.functional_map(target, source))
-               if mode == "deformed" else None)
+               if bent else None)
     prior, points, unit = guide
-    if mode == "deformed":
+    if bent:
         prior = deform_prior(prior / unit, points / unit, *emb, *rev) * unit
         src, tgt = st.checked_mesh(source), st.checked_mesh(target)
-        if source != target and src.n_components > 1 and tgt.n_components > 1:
+        if (mode == "parts" and source != target and src.n_components > 1
+                and tgt.n_components > 1):
             # two soups: each part snapped onto its counterpart (the whole map is needed,
             # a part votes with all its points)
             image = guided_pointmap(*emb, prior, points, candidates=GUIDED_CANDIDATES)

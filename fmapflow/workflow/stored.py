@@ -473,9 +473,10 @@ class StoredNetwork:
         ``X_st``, or in a refined network the latent coordinates ``Phi Y^+``);
         ``"guided"``, of the 20 nearest in it the one nearest in space to where the run's
         matcher puts the vertex (needs the input meshes); ``"deformed"``, the same after
-        bending the matcher's alignment onto the target (and, between two polygon soups,
-        each part mapped box to box onto the part it mostly lands in,
-        :func:`fmapflow.maps.components.fit_components`); ``"auto"`` (default), deformed
+        bending the matcher's alignment onto the target; ``"parts"``, deformed and then,
+        between two polygon soups, each part mapped box to box onto the part it mostly
+        lands in (:func:`fmapflow.maps.components.fit_components`); ``"auto"`` (default),
+        parts
         for the runs of the rigid and upright matchers whose meshes can be read, else
         embedding.  Each vertex's image does not depend on the other vertices asked for.
 
@@ -485,7 +486,7 @@ class StoredNetwork:
             Shape ids.
         vertices : array_like of int
             Vertex ids of the source file (0-based, as in the file).
-        conversion : {"auto", "embedding", "guided", "deformed"}
+        conversion : {"auto", "embedding", "guided", "deformed", "parts"}
 
         Returns
         -------
