@@ -290,7 +290,7 @@ _CONVERSION_HELP = (
     "polygon soups each part mapped box to box onto the part it mostly lands in (shapes of "
     "one component: deformed); auto (default) = parts for runs of the rigid and upright "
     "matchers without user correspondences, else embedding. Within 0.10 on generated "
-    "chairs parts beat `fmapflow match` by 3.9-7.3 points (deformed by 0.3-2.9); on "
+    "chairs parts beat `fmapflow match` by 3.9-6.8 points (deformed by 0.3-2.9); on "
     "SHREC'07 airplane and fourleg deformed beat the embedding by 0.3-5.0")
 
 
