@@ -83,9 +83,9 @@ def run_main_demo(
         "stages": run["stages"],
         "accuracy": table,
         "accuracy_note": "network: X_ij = Y_j^+ Y_i from the store, converted to points as "
-        "`fmapflow transfer` does (with the matcher's alignment bent onto the target, in "
-        "rigid runs); network (embedding): the same maps by the nearest spectral "
-        "coordinates alone; pairwise (1): "
+        "`fmapflow transfer` does (in rigid runs with the matcher's alignment bent onto "
+        "the target, then part onto part between polygon soups); network (embedding): "
+        "the same maps by the nearest spectral coordinates alone; pairwise (1): "
         "the least-squares map of the pair's own automatic correspondences (the initial "
         "map); match: the matcher's own dense map (`fmapflow match`)",
         "seconds": {"generate": t1 - t0, "run": t2 - t1, "score": t3 - t2},
