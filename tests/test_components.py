@@ -35,7 +35,7 @@ def _soup(stretch):
     return np.vstack(pts), np.concatenate(lab)
 
 
-def _noisy_map(P, T, lt, seed=0, wrong=0.1):
+def _noisy_map(P, T, seed=0, wrong=0.1):
     # a smooth map: one stretch and shift for the whole shape (which fits no part), its
     # images the nearest target points, and a few points sent into the wrong part
     rng = np.random.default_rng(seed)
@@ -50,7 +50,7 @@ def test_parts_of_other_proportions_map_box_to_box():
     P, ls = _soup([(1, 1, 1)] * 3)
     # the target's seat is wider, its leg longer and thicker, its back post taller
     T, lt = _soup([(1.3, 1.0, 1.1), (1.6, 1.25, 1.6), (1.0, 1.4, 1.0)])
-    y, img = _noisy_map(P, T, lt)
+    y, img = _noisy_map(P, T)
     out, fitted = fit_components(y, T, img, ls, lt)
     assert fitted.all()
     # every point lands on its planted counterpart (same index: same grid position; the
@@ -62,7 +62,7 @@ def test_parts_of_other_proportions_map_box_to_box():
 def test_a_component_split_between_two_targets_keeps_its_map():
     P, ls = _soup([(1, 1, 1)] * 3)
     T, lt = _soup([(1.2, 1, 1)] * 3)
-    y, img = _noisy_map(P, T, lt, wrong=0.0)
+    y, img = _noisy_map(P, T, wrong=0.0)
     legs = np.flatnonzero(ls == 1)
     half = legs[: len(legs) // 2]
     img[half] = np.flatnonzero(lt == 2)[: half.size]  # half the leg maps onto the post
@@ -81,7 +81,7 @@ def test_a_component_split_between_two_targets_keeps_its_map():
 def test_unplaced_points_neither_vote_nor_move_and_labels_are_names():
     P, ls = _soup([(1, 1, 1)] * 3)
     T, lt = _soup([(1.2, 1.1, 1)] * 3)
-    y, img = _noisy_map(P, T, lt)
+    y, img = _noisy_map(P, T)
     y[::7] = np.nan
     img[1::7] = -1
     out, fitted = fit_components(y, T, img, ls, lt)
@@ -98,7 +98,7 @@ def test_unplaced_points_neither_vote_nor_move_and_labels_are_names():
 def test_a_stretch_is_clamped():
     P, ls = _soup([(1, 1, 1)] * 3)
     T, lt = _soup([(1, 1, 1), (1, 4.0, 1), (1, 1, 1)])  # a leg four times as long
-    y, img = _noisy_map(P, T, lt, wrong=0.0)
+    y, img = _noisy_map(P, T, wrong=0.0)
     legs = ls == 1
     out, fitted = fit_components(y, T, img, ls, lt, clamp=3.0)
     assert fitted.all()
@@ -115,7 +115,7 @@ def test_a_stretch_is_clamped():
 def test_nothing_is_fitted_onto_a_welded_body():
     P, ls = _soup([(1, 1, 1)] * 3)
     T, lt = _soup([(1.2, 1, 1)] * 3)
-    y, img = _noisy_map(P, T, lt, wrong=0.0)
+    y, img = _noisy_map(P, T, wrong=0.0)
     # the target's three boxes are one component (welded), with a small loose piece
     welded = np.zeros_like(lt)
     welded[:5] = 1
@@ -124,6 +124,58 @@ def test_nothing_is_fitted_onto_a_welded_body():
     np.testing.assert_array_equal(out, img)
     # a source that is one body lands in several target parts: nothing fitted either
     assert not fit_components(y, T, img, np.zeros_like(ls), lt)[1].any()
+
+
+def test_parts_may_share_a_target_and_a_big_part_is_fitted_alone():
+    P, ls = _soup([(1, 1, 1)] * 3)
+    T, lt = _soup([(1.2, 1, 1)] * 3)
+    y, img = _noisy_map(P, T, wrong=0.0)
+    # the leg and the post (two thirds of the points: a body) both land in the target's
+    # leg: nothing is fitted onto it, the seat still is
+    both = (ls == 1) | (ls == 2)
+    legs_t = np.flatnonzero(lt == 1)
+    img_b = img.copy()
+    img_b[both] = legs_t[np.arange(both.sum()) % legs_t.size]
+    out, fitted = fit_components(y, T, img_b, ls, lt)
+    assert not fitted[both].any() and fitted[ls == 0].all()
+    # with a looser body rule both are fitted onto the leg, each over its whole box
+    out, fitted = fit_components(y, T, img_b, ls, lt, body_share=0.9)
+    assert fitted.all() and set(lt[out[both]]) == {lt[legs_t[0]]}
+    for k in (1, 2):
+        span = np.ptp(T[out[ls == k]], axis=0)
+        np.testing.assert_allclose(span, np.ptp(T[legs_t], axis=0), atol=1e-9)
+    # one part holding most of the source, one to one, is a part, not a body
+    big = np.r_[np.flatnonzero(ls == 0), np.flatnonzero(ls == 0)[: 10]]
+    # (the seat's points doubled: a seat of twice the points on the same box)
+    ls2 = np.r_[ls, np.zeros(big.size, int)]
+    y2, img2 = np.vstack([y, y[big]]), np.r_[img, img[big]]
+    assert np.mean(ls2 == 0) > 0.5
+    assert fit_components(y2, T, img2, ls2, lt)[1][ls2 == 0].all()
+
+
+@pytest.mark.filterwarnings("error")
+def test_a_flat_part_and_a_shrink():
+    P, ls = _soup([(1, 1, 1)] * 3)
+    T, lt = _soup([(1, 1, 1), (0.2, 1.0, 0.2), (1, 1, 1)])  # a leg five times thinner
+    y, img = _noisy_map(P, T, wrong=0.0)
+    out = fit_components(y, T, img, ls, lt, clamp=10.0)[0]
+    np.testing.assert_allclose(T[out], T, atol=1e-9)
+    # a shrink beyond the clamp stops at 1 / clamp: the leg's inner grid points land on
+    # the target leg's outside
+    out = fit_components(y, T, img, ls, lt, clamp=2.0)[0]
+    legs = ls == 1
+    np.testing.assert_allclose(T[out[~legs]], T[~legs], atol=1e-9)
+    assert np.mean(np.linalg.norm(T[out[legs]] - T[legs], axis=1) < 1e-9) < 0.5
+    # a flat source part (all its points in one plane) is not stretched across the plane
+    yf = y.copy()
+    yf[ls == 0, 1] = yf[ls == 0, 1].mean()
+    out, fitted = fit_components(yf, T, img, ls, lt)
+    assert fitted.all() and (lt[out[ls == 0]] == 0).all()
+    # nothing to vote: nothing moves
+    none = np.full(len(P), -1)
+    np.testing.assert_array_equal(fit_components(y, T, none, ls, lt)[0], none)
+    empty = fit_components(y, T[:0], none, ls, lt[:0])
+    assert (empty[0] == -1).all() and not empty[1].any()
 
 
 def test_inputs_are_checked():

@@ -71,7 +71,8 @@ def test_other_formats(tmp_path, ext):
     m.export(p)
     s = load_shape(p)
     assert s.id == "ball"
-    # STL stores triangles separately; trimesh merges them back on load, so check area only.
+    # STL stores triangles separately (they stay split: see the parts test), so check area
+    # only.
     np.testing.assert_allclose(s.area, m.area, rtol=1e-5)
 
 
@@ -203,6 +204,32 @@ def test_topology_of_soup(box_soup):
     # Each box is a closed manifold, the assembly has 7 separate pieces.
     assert box_soup.is_manifold_mesh
     assert box_soup.n_components == 7
+    comp = box_soup.component_labels
+    f = box_soup.faces
+    assert comp.dtype == np.int64 and not comp.flags.writeable
+    assert (comp[f] == comp[f[:, :1]]).all() and len(np.unique(comp)) == 7
+    # parts weld coincident vertices: the back's two lower corners are the seat's upper
+    # back corners, so seat and back are one part; legs and the loose box stay apart
+    parts = box_soup.part_labels
+    assert box_soup.n_parts == 6 and not parts.flags.writeable
+    seat, back = comp[np.argmin(np.abs(box_soup.vertices[:, 2] - 0.45))], comp[-9]
+    assert seat != back and len(np.unique(parts[(comp == seat) | (comp == back)])) == 1
+    for c in np.unique(comp):
+        assert len(np.unique(parts[comp == c])) == 1  # a component is within one part
+
+
+def test_a_mesh_split_per_triangle_is_one_part(tmp_path):
+    # STL keeps every triangle's corners apart: as many components as faces, one part
+    m = trimesh.creation.icosphere(subdivisions=1)
+    p = tmp_path / "ball.stl"
+    m.export(p)
+    s = load_shape(p)
+    assert s.n_components == s.n_faces == len(m.faces)
+    assert s.n_parts == 1 and (s.part_labels == 0).all()
+    # two such balls apart are two parts
+    two = trimesh.util.concatenate([m, m.copy().apply_translation([3.0, 0, 0])])
+    two.export(tmp_path / "two.stl")
+    assert load_shape(tmp_path / "two.stl").n_parts == 2
 
 
 def test_nonmanifold_edge(tetra_arrays):

@@ -139,17 +139,18 @@ def test_functional_map_and_transfer_are_the_networks(run):
     np.testing.assert_array_equal(st.pointwise_map(a, b, conversion="guided")[verts], guided)
     # the default (parts: deformed, then part onto part): an image does not depend on the
     # vertices asked with it
-    deformed = st.transfer(a, b, verts)
-    np.testing.assert_array_equal(deformed, st.transfer(a, b, verts, conversion="parts"))
-    np.testing.assert_array_equal(st.pointwise_map(a, b)[verts], deformed)
-    np.testing.assert_array_equal(st.transfer(a, b, verts[::-3]), deformed[::-3])
+    default = st.transfer(a, b, verts)
+    np.testing.assert_array_equal(default, st.transfer(a, b, verts, conversion="parts"))
+    np.testing.assert_array_equal(st.pointwise_map(a, b)[verts], default)
+    np.testing.assert_array_equal(st.transfer(a, b, verts[::-3]), default[::-3])
     with pytest.raises(InputError, match="conversion"):
         st.transfer(a, b, verts, conversion="bogus")
 
 
 def test_guided_point_maps_beat_the_embedding_alone(run):
     # measured on this run (8 chairs, K = 12), within 0.10 (same group / across groups):
-    # deformed (the default) .874 / .771, guided .855 / .775, embedding .810 / .659
+    # deformed (the default then; now parts, see below) .874 / .771, guided .855 / .775,
+    # embedding .810 / .659
     from fmapflow.demos.score import score_generated
 
     res = score_generated(run, run.parent / "coll" / "truth", n_pairs=20, n_vertices=200,

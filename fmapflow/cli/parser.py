@@ -286,12 +286,12 @@ _CONVERSION_HELP = (
     "the network's spectral (or latent) coordinates; guided = of the 20 nearest in them, "
     "the one nearest to where the run's matcher's alignment puts the point (needs the input "
     "meshes); deformed = guided, the alignment first bent onto the target within the "
-    "network's shortlists (0.1-0.3 s more per pair); parts = deformed, then between two "
-    "polygon soups each part mapped box to box onto the part it mostly lands in (shapes of "
-    "one component: deformed); auto (default) = parts for runs of the rigid and upright "
-    "matchers without user correspondences, else embedding. Within 0.10 on generated "
-    "chairs parts beat `fmapflow match` by 3.9-6.8 points (deformed by 0.3-2.9); on "
-    "SHREC'07 airplane and fourleg deformed beat the embedding by 0.3-5.0")
+    "network's shortlists (0.1-0.3 s more per pair); parts = deformed, then, when both "
+    "shapes are polygon soups, each part mapped box to box onto the part it mostly lands in "
+    "(else deformed); auto (default) = parts for runs of the rigid and upright matchers "
+    "without user correspondences, else embedding. Within 0.10 on generated chairs parts "
+    "beat `fmapflow match` by 3.9-6.8 points and deformed by 3.1-5.4 (deformed beat match "
+    "by 0.3-2.9); on SHREC'07 airplane and fourleg deformed beat the embedding by 0.3-5.0")
 
 
 def _add_transfer(sub) -> None:

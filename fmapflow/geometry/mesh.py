@@ -29,6 +29,7 @@ import numpy as np
 import scipy.sparse as sp
 import trimesh
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from ..conventions import sort_shape_ids
 from ..errors import InputError, ShapeError
@@ -226,13 +227,34 @@ class Shape:
     def component_labels(self) -> np.ndarray:
         """Connected component of every vertex, int64 array (n_vertices,), numbered from 0
         (faces are connected through shared vertices; a vertex in no face is its own
-        component).  The parts of a polygon soup."""
-        f = self.faces
+        component)."""
+        return self._components(weld=False)
+
+    @cached_property
+    def part_labels(self) -> np.ndarray:
+        """The parts of a polygon soup: :attr:`component_labels` once coincident vertices
+        (closer than 1e-9 of the bounding-box diagonal) are taken for one, so that a file
+        whose vertices are split at seams or per face (STL) is one part per connected
+        surface, not per triangle.  int64 array (n_vertices,), numbered from 0."""
+        return self._components(weld=True)
+
+    @property
+    def n_parts(self) -> int:
+        """Number of distinct :attr:`part_labels`."""
+        return int(self.part_labels.max()) + 1 if self.n_vertices else 0
+
+    def _components(self, *, weld: bool) -> np.ndarray:
+        f, n = self.faces, self.n_vertices
         rows = np.repeat(np.arange(self.n_faces), 3)
-        inc = sp.csr_matrix(
-            (np.ones(f.size), (rows, f.ravel())), shape=(self.n_faces, self.n_vertices)
-        )
-        _, labels = connected_components(inc.T @ inc, directed=False)
+        inc = sp.csr_matrix((np.ones(f.size), (rows, f.ravel())), shape=(self.n_faces, n))
+        graph = inc.T @ inc
+        if weld and n:
+            tol = 1e-9 * float(np.linalg.norm(np.ptp(self.vertices, axis=0)))
+            pairs = cKDTree(self.vertices).query_pairs(tol, output_type="ndarray")
+            if len(pairs):
+                graph = graph + sp.csr_matrix(
+                    (np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+        _, labels = connected_components(graph, directed=False)
         labels = labels.astype(np.int64)
         labels.flags.writeable = False
         return labels

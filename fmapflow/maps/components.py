@@ -17,8 +17,9 @@ component.  The other components keep the map they had: a component split across
 several target components (five slats facing a solid panel and two posts) has no single
 counterpart.
 
-It is the last step of ``fmapflow transfer --conversion deformed`` between two soups
-(:mod:`fmapflow.workflow.conversion`); shapes of one component are left alone.
+It is the last step of ``fmapflow transfer --conversion parts`` (the default of rigid and
+upright runs) when both shapes are soups (:mod:`fmapflow.workflow.conversion`); a pair in
+which either shape is one part is left as the deformed map made it.
 """
 
 from __future__ import annotations
@@ -60,12 +61,13 @@ def fit_components(
     image : ndarray of int, shape (n_src,)
         The current map: a target row per source point, -1 for none.
     labels_src, labels_tgt : ndarray of int, shapes (n_src,) and (n_tgt,)
-        Connected component of every point
-        (:attr:`fmapflow.geometry.mesh.Shape.component_labels`).
+        Part (connected component) of every point, any non-negative integers
+        (:attr:`fmapflow.geometry.mesh.Shape.part_labels`).
     share : float
         Fraction of a source component's points (of those with an image) that must land
         in one target component for it to be fitted there (0.65-0.8 measured alike on
-        generated chairs; 0.5 and 0.9 lost 0.3-0.7 points within 0.10).
+        generated chairs; 0.9, and 0.5 in a prototype that allowed it, lost 0.3-0.7 points
+        within 0.10).
     clamp : float
         Largest stretch (and ``1 / clamp`` the largest shrink) of a box axis; a flat
         component (extent 0 on an axis) is not stretched along it.  A larger stretch
@@ -84,7 +86,8 @@ def fit_components(
     image : ndarray of int64, shape (n_src,)
         The map, refitted on the fitted components.
     fitted : ndarray of bool, shape (n_src,)
-        The source points whose component was fitted.
+        The source points moved by a fit: the voting points (placed, with an image) of
+        the fitted components; the others keep their image.
     """
     y = np.asarray(positions, dtype=float)
     pt = np.asarray(points_tgt, dtype=float)
@@ -105,6 +108,10 @@ def fit_components(
     voter = (img >= 0) & np.isfinite(y).all(axis=1)
     if n_t == 0 or not voter.any():
         return out, fitted
+    # labels are names: number them 0.. so that the tables below are as long as the parts
+    _, ls = np.unique(ls, return_inverse=True)
+    _, lt = np.unique(lt, return_inverse=True)
+    ls, lt = ls.ravel(), lt.ravel()
     n_cs, n_ct = int(ls.max()) + 1, int(lt.max()) + 1
     votes = sp.coo_matrix((np.ones(int(voter.sum())), (ls[voter], lt[img[voter]])),
                           shape=(n_cs, n_ct)).tocsr()

@@ -14,10 +14,11 @@ latent functions ``Phi Y^+`` (a refined one, the conversion the refinement itsel
 * ``"deformed"``: guided, by the alignment bent onto the target by a smooth displacement
   field fitted within the network's shortlists (:func:`fmapflow.maps.deform.deform_prior`);
   0.1-0.3 s more per pair.
-* ``"parts"``: deformed, and then between two polygon soups each source component that
-  lands mostly in one target component mapped onto it box to box, to the same relative
-  position (:func:`fmapflow.maps.components.fit_components`); between shapes of one
-  component it is deformed.
+* ``"parts"``: deformed, and then, when both shapes are polygon soups (more than one
+  :attr:`~fmapflow.geometry.mesh.Shape.part_labels`), each source part that lands mostly
+  in one target part mapped onto it box to box, to the same relative position
+  (:func:`fmapflow.maps.components.fit_components`); otherwise (either shape one part, or
+  a shape onto itself) it is deformed.
 * ``"auto"``: parts for the runs of a spatial matcher
   (:attr:`fmapflow.maps.matcher.Matcher.spatial`: rigid, upright) that were not given the
   user's correspondences, else embedding.
@@ -152,14 +153,14 @@ def convert_rows(st, source: str, target: str, rows: np.ndarray, conversion: str
     prior, points, unit = guide
     if bent:
         prior = deform_prior(prior / unit, points / unit, *emb, *rev) * unit
-        src, tgt = st.checked_mesh(source), st.checked_mesh(target)
-        if (mode == "parts" and source != target and src.n_components > 1
-                and tgt.n_components > 1):
+        src = st.checked_mesh(source) if mode == "parts" and source != target else None
+        tgt = st.checked_mesh(target) if src is not None else None
+        if src is not None and src.n_parts > 1 and tgt.n_parts > 1:
             # two soups: each part snapped onto its counterpart (the whole map is needed,
             # a part votes with all its points)
             image = guided_pointmap(*emb, prior, points, candidates=GUIDED_CANDIDATES)
-            return fit_components(prior, points, image, src.component_labels,
-                                  tgt.component_labels)[0][rows]
+            return fit_components(prior, points, image, src.part_labels,
+                                  tgt.part_labels)[0][rows]
         prior, emb = prior[rows], (emb[0][rows], emb[1])
     return guided_pointmap(*emb, prior, points, candidates=GUIDED_CANDIDATES)
 

@@ -474,11 +474,11 @@ class StoredNetwork:
         ``"guided"``, of the 20 nearest in it the one nearest in space to where the run's
         matcher puts the vertex (needs the input meshes); ``"deformed"``, the same after
         bending the matcher's alignment onto the target; ``"parts"``, deformed and then,
-        between two polygon soups, each part mapped box to box onto the part it mostly
-        lands in (:func:`fmapflow.maps.components.fit_components`); ``"auto"`` (default),
-        parts
-        for the runs of the rigid and upright matchers whose meshes can be read, else
-        embedding.  Each vertex's image does not depend on the other vertices asked for.
+        when both shapes are polygon soups, each part mapped box to box onto the part it
+        mostly lands in (:func:`fmapflow.maps.components.fit_components`); ``"auto"``
+        (default), parts for the runs of the rigid and upright matchers whose meshes can be
+        read, else embedding.  Each vertex's image does not depend on the other vertices
+        asked for.
 
         Parameters
         ----------
@@ -500,7 +500,8 @@ class StoredNetwork:
                                                           conversion=conversion)]
 
     def point_conversion(self, conversion: str = "auto") -> str:
-        """The conversion ``conversion`` resolves to in this run: "embedding" or "guided"."""
+        """The conversion ``conversion`` resolves to in this run: "embedding", "guided",
+        "deformed" or "parts" (:func:`fmapflow.workflow.conversion.resolve_conversion`)."""
         return resolve_conversion(self.config, conversion)
 
     def transfer_rows(self, source: str, target: str, rows, *,
