@@ -288,9 +288,11 @@ def test_writers_refuse_what_the_schema_does_not_know(run, tmp_path):
         st.write_node("network/9", schema.NETWORK, {"members": np.arange(2)}, {})
 
 
-def test_guided_point_maps_keep_file_ids_and_rows_apart(tmp_path):
+@pytest.mark.parametrize("soup", [False, True])
+def test_guided_point_maps_keep_file_ids_and_rows_apart(tmp_path, soup):
     # meshes whose file vertex 0 is unreferenced (cleaning drops it): file ids are rows + 1,
-    # so a mix-up of the two index spaces in the guided conversion would show
+    # so a mix-up of the two index spaces in the guided conversion would show; as soups
+    # (an ellipsoid and a box of other proportions beside it) the part fit runs too
     import trimesh
 
     folder = tmp_path / "shapes"
@@ -298,7 +300,14 @@ def test_guided_point_maps_keep_file_ids_and_rows_apart(tmp_path):
     rng = np.random.default_rng(4)
     for k in range(4):
         m = trimesh.creation.icosphere(subdivisions=2)
-        v = np.vstack([[[9.0, 9.0, 9.0]], m.vertices * (1.0 + 0.3 * rng.random(3))])
+        m.vertices = m.vertices * (1.0 + 0.3 * rng.random(3))
+        if soup:
+            # the same subdivided box (vertex k of one is vertex k of all), stretched
+            # differently along each axis
+            box = trimesh.creation.box().subdivide().subdivide()
+            box.vertices = box.vertices * (0.4 + 1.2 * rng.random(3)) + [2.5, 0.0, 0.0]
+            m = trimesh.util.concatenate([m, box])
+        v = np.vstack([[[9.0, 9.0, 9.0]], m.vertices])
         trimesh.Trimesh(v, m.faces + 1, process=False).export(folder / f"s{k}.off")
     store = tmp_path / "run.zarr"
     with connect(workers=1, dashboard=None) as client:
@@ -322,9 +331,24 @@ def test_guided_point_maps_keep_file_ids_and_rows_apart(tmp_path):
     pick = np.linalg.norm(mesh_b.vertices[short] - prior[:, None], axis=-1).argmin(axis=1)
     np.testing.assert_array_equal(st.transfer(a, b, verts, conversion="guided"),
                                   short[np.arange(len(verts)), pick] + 1)
-    # shapes of one component: parts is deformed
-    np.testing.assert_array_equal(st.transfer(a, b, verts),
-                                  st.transfer(a, b, verts, conversion="deformed"))
+    if not soup:  # shapes of one part: parts is deformed
+        np.testing.assert_array_equal(st.transfer(a, b, verts),
+                                      st.transfer(a, b, verts, conversion="deformed"))
+    else:  # the box maps box to box onto the other box: vertex k onto vertex k
+        assert mesh_a.n_parts == mesh_b.n_parts == 2
+        n_box = len(trimesh.creation.box().subdivide().subdivide().vertices)
+        box_a = np.arange(n_box) + 1 + len(vids_a) - n_box  # file ids of the box's vertices
+        box_b = box_a - len(vids_a) + len(vids_b)
+        def where(ids):  # target positions (subdividing repeats some points)
+            return mesh_b.vertices[np.asarray(ids) - 1]
+
+        def exact(conversion):
+            got = where(st.transfer(a, b, box_a, conversion=conversion))
+            return np.mean(np.linalg.norm(got - where(box_b), axis=1) < 1e-9)
+
+        # measured .98 against .18 (the smooth field bends the box; its box fit is exact
+        # but for the alignment's small rotation)
+        assert exact("parts") >= 0.9 and exact("deformed") <= 0.5
     with pytest.raises(InputError, match="removed"):
         st.transfer(a, b, [0])
 
