@@ -19,7 +19,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-__all__ = ["face_adjacency"]
+__all__ = ["face_adjacency", "vertex_components"]
 
 
 def face_adjacency(
@@ -86,6 +86,33 @@ def face_adjacency(
                 return ij.astype(np.int64), w
             return ij.astype(np.int64), w, _shared_edge_lengths(Fw, Fc, V, ij)
     return _knn_adjacency(V, Fc, knn, knn_weight, return_lengths)
+
+
+def vertex_components(vertices: np.ndarray, faces: np.ndarray, *,
+                      weld: float = 0.0) -> np.ndarray:
+    """Connected component of every vertex, faces connecting their corners.
+
+    Parameters
+    ----------
+    vertices : array (n, 3)
+    faces : int array (m, 3)
+    weld : float
+        Vertices closer than this are one (``<= 0``: none are).
+
+    Returns
+    -------
+    int64 array (n,), read-only
+        Components numbered from 0 in the order of their first vertex; a vertex in no
+        face is a component of its own.
+    """
+    F = np.asarray(faces, dtype=np.int64)
+    ids = _weld(np.asarray(vertices, dtype=float), weld)
+    n = int(ids.max()) + 1 if ids.size else 0
+    rows = np.repeat(np.arange(len(F)), 3)
+    inc = sp.csr_matrix((np.ones(F.size), (rows, ids[F.ravel()])), shape=(len(F), n))
+    labels = connected_components(inc.T @ inc, directed=False)[1][ids].astype(np.int64)
+    labels.flags.writeable = False
+    return labels
 
 
 def _weld(vertices: np.ndarray, tol: float) -> np.ndarray:

@@ -29,24 +29,15 @@ import numpy as np
 import scipy.sparse as sp
 import trimesh
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from ..conventions import sort_shape_ids
 from ..errors import InputError, ShapeError
 from ..locations import Location, as_location, is_url
+from .adjacency import vertex_components
 
-__all__ = [
-    "SUPPORTED_EXTENSIONS",
-    "Shape",
-    "Collection",
-    "shape_from_arrays",
-    "load_shape",
-    "shape_id_from_path",
-    "sort_shape_ids",
-    "find_shape_files",
-    "load_collection",
-    "read_trimesh",
-]
+__all__ = ["SUPPORTED_EXTENSIONS", "Shape", "Collection", "shape_from_arrays", "load_shape",
+           "shape_id_from_path", "sort_shape_ids", "find_shape_files", "load_collection",
+           "read_trimesh"]
 
 logger = logging.getLogger("fmapflow.geometry")
 
@@ -225,39 +216,22 @@ class Shape:
 
     @cached_property
     def component_labels(self) -> np.ndarray:
-        """Connected component of every vertex, int64 array (n_vertices,), numbered from 0
-        (faces are connected through shared vertices; a vertex in no face is its own
-        component)."""
-        return self._components(weld=False)
+        """Connected component of every vertex, read-only int64 (n_vertices,), from 0
+        (:func:`fmapflow.geometry.adjacency.vertex_components`)."""
+        return vertex_components(self.vertices, self.faces)
 
     @cached_property
     def part_labels(self) -> np.ndarray:
-        """The parts of a polygon soup: :attr:`component_labels` once coincident vertices
-        (closer than 1e-9 of the bounding-box diagonal) are taken for one, so that a file
-        whose vertices are split at seams or per face (STL) is one part per connected
-        surface, not per triangle.  int64 array (n_vertices,), numbered from 0."""
-        return self._components(weld=True)
+        """The parts of a polygon soup: :attr:`component_labels` with coincident vertices
+        (within 1e-9 of the bounding-box diagonal) welded, so that a file split at seams
+        or per face (STL) is one part per surface, not per triangle."""
+        diag = float(np.linalg.norm(np.ptp(self.vertices, axis=0))) if self.n_vertices else 0
+        return vertex_components(self.vertices, self.faces, weld=1e-9 * diag)
 
     @property
     def n_parts(self) -> int:
         """Number of distinct :attr:`part_labels`."""
         return int(self.part_labels.max()) + 1 if self.n_vertices else 0
-
-    def _components(self, *, weld: bool) -> np.ndarray:
-        f, n = self.faces, self.n_vertices
-        rows = np.repeat(np.arange(self.n_faces), 3)
-        inc = sp.csr_matrix((np.ones(f.size), (rows, f.ravel())), shape=(self.n_faces, n))
-        graph = inc.T @ inc
-        if weld and n:
-            tol = 1e-9 * float(np.linalg.norm(np.ptp(self.vertices, axis=0)))
-            pairs = cKDTree(self.vertices).query_pairs(tol, output_type="ndarray")
-            if len(pairs):
-                graph = graph + sp.csr_matrix(
-                    (np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-        _, labels = connected_components(graph, directed=False)
-        labels = labels.astype(np.int64)
-        labels.flags.writeable = False
-        return labels
 
     def map_face_values(self, values: np.ndarray) -> np.ndarray:
         """Per-face values given in file order -> values for ``self.faces``.
