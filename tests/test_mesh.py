@@ -208,18 +208,15 @@ def test_topology_of_soup(box_soup):
     f = box_soup.faces
     assert comp.dtype == np.int64 and not comp.flags.writeable
     assert (comp[f] == comp[f[:, :1]]).all() and len(np.unique(comp)) == 7
-    # parts weld coincident vertices: the back's two lower corners are the seat's upper
-    # back corners, so seat and back are one part; legs and the loose box stay apart
-    parts = box_soup.part_labels
-    assert box_soup.n_parts == 6 and not parts.flags.writeable
-    seat, back = comp[np.argmin(np.abs(box_soup.vertices[:, 2] - 0.45))], comp[-9]
-    assert seat != back and len(np.unique(parts[(comp == seat) | (comp == back)])) == 1
-    for c in np.unique(comp):
-        assert len(np.unique(parts[comp == c])) == 1  # a component is within one part
+    # the parts are the components (pieces of many faces: nothing is welded, although
+    # the back's lower edge coincides with the seat's)
+    np.testing.assert_array_equal(box_soup.part_labels, comp)
+    assert box_soup.n_parts == 7
 
 
 def test_a_mesh_split_per_triangle_is_one_part(tmp_path):
-    # STL keeps every triangle's corners apart: as many components as faces, one part
+    # STL keeps every triangle's corners apart: as many components as faces; such a file
+    # is welded along coincident edges into one part
     m = trimesh.creation.icosphere(subdivisions=1)
     p = tmp_path / "ball.stl"
     m.export(p)

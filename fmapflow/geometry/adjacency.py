@@ -97,7 +97,9 @@ def vertex_components(vertices: np.ndarray, faces: np.ndarray, *,
     vertices : array (n, 3)
     faces : int array (m, 3)
     weld : float
-        Vertices closer than this are one (``<= 0``: none are).
+        With ``weld > 0``, two faces whose edges coincide (corners closer than ``weld``)
+        are connected too: a file split at seams or per triangle (STL) is one component
+        per surface, while separate parts that only touch at a corner stay apart.
 
     Returns
     -------
@@ -105,12 +107,17 @@ def vertex_components(vertices: np.ndarray, faces: np.ndarray, *,
         Components numbered from 0 in the order of their first vertex; a vertex in no
         face is a component of its own.
     """
-    F = np.asarray(faces, dtype=np.int64)
-    ids = _weld(np.asarray(vertices, dtype=float), weld)
-    n = int(ids.max()) + 1 if ids.size else 0
+    V, F = np.asarray(vertices, dtype=float), np.asarray(faces, dtype=np.int64)
+    n = len(V)
     rows = np.repeat(np.arange(len(F)), 3)
-    inc = sp.csr_matrix((np.ones(F.size), (rows, ids[F.ravel()])), shape=(len(F), n))
-    labels = connected_components(inc.T @ inc, directed=False)[1][ids].astype(np.int64)
+    inc = sp.csr_matrix((np.ones(F.size), (rows, F.ravel())), shape=(len(F), n))
+    graph = inc.T @ inc
+    if weld > 0 and len(F):
+        ij = _edge_sharing_pairs(_weld(V, weld)[F])
+        if len(ij):  # join one corner of each face to one of the other
+            a, b = F[ij[:, 0], 0], F[ij[:, 1], 0]
+            graph = graph + sp.csr_matrix((np.ones(len(a)), (a, b)), shape=(n, n))
+    labels = connected_components(graph, directed=False)[1].astype(np.int64)
     labels.flags.writeable = False
     return labels
 

@@ -222,9 +222,11 @@ class Shape:
 
     @cached_property
     def part_labels(self) -> np.ndarray:
-        """The parts of a polygon soup: :attr:`component_labels` with coincident vertices
-        (within 1e-9 of the bounding-box diagonal) welded, so that a file split at seams
-        or per face (STL) is one part per surface, not per triangle."""
+        """The parts of a polygon soup: :attr:`component_labels`, unless the file is in
+        pieces of under 4 faces on average (STL, separate triangles): then faces whose
+        edges coincide (within 1e-9 of the bounding-box diagonal) are welded first."""
+        if self.n_components * 4 <= self.n_faces:
+            return self.component_labels
         diag = float(np.linalg.norm(np.ptp(self.vertices, axis=0))) if self.n_vertices else 0
         return vertex_components(self.vertices, self.faces, weld=1e-9 * diag)
 
