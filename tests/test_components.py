@@ -78,6 +78,42 @@ def test_a_component_split_between_two_targets_keeps_its_map():
     assert fit_components(y, T, img2, ls, lt, share=0.7)[1][legs].all()
 
 
+def _rail_soup(scale):
+    # a seat, a leg (a vertical bar) and a rail (a horizontal bar) against the leg
+    parts = [((0.0, 0.4, 0.0), (0.5, 0.05, 0.5)), ((0.0, 0.0, 0.0), (0.05, 0.4, 0.05)),
+             ((0.05, 0.15, 0.0), (0.4, 0.04, 0.04))]
+    pts = [_box(lo, np.asarray(size) * sc) for (lo, size), sc in zip(parts, scale,
+                                                                       strict=True)]
+    return np.vstack(pts), np.concatenate([np.full(len(p), k) for k, p in enumerate(pts)])
+
+
+@pytest.mark.parametrize("on_rail", [0.35, 0.2])
+def test_a_bar_votes_for_parts_along_it(on_rail):
+    P, ls = _rail_soup([(1, 1, 1)] * 3)
+    T, lt = _rail_soup([(1.2, 1, 1), (1, 1.3, 1), (0.8, 1.5, 1.2)])
+    y, img = _noisy_map(P, T, wrong=0.0)
+    rail, leg_t, rail_t = (np.flatnonzero(ls == 2), np.flatnonzero(lt == 1),
+                           np.flatnonzero(lt == 2))
+    # most of the rail's images fell onto the leg it touches, the rest onto the rail
+    k = int(on_rail * rail.size)
+    img[rail] = leg_t[np.arange(rail.size) % leg_t.size]
+    img[rail[:k]] = rail_t[np.arange(k) % rail_t.size]
+    out, fitted = fit_components(y, T, img, ls, lt)
+    off, off_fitted = fit_components(y, T, img, ls, lt, bar=None)
+    # without the rule the rail is split (65 %: not fitted) or goes with the leg
+    assert (lt[off[rail]] == 2).mean() <= on_rail
+    if on_rail >= 0.3:  # the leg (vertical) is not along the rail: its votes do not count
+        assert fitted[rail].all()
+        np.testing.assert_allclose(T[out[rail]], T[rail], atol=1e-9)
+        # the seat (a plate) and the leg are not bars across: fitted as without the rule
+        for m in (ls == 0, ls == 1):
+            np.testing.assert_array_equal(out[m], off[m])
+            np.testing.assert_allclose(T[out[m]], T[m], atol=1e-9)
+    else:  # too few votes along the bar: all of them count, as without the rule
+        np.testing.assert_array_equal(out, off)
+        np.testing.assert_array_equal(fitted, off_fitted)
+
+
 def test_unplaced_points_neither_vote_nor_move_and_labels_are_names():
     P, ls = _soup([(1, 1, 1)] * 3)
     T, lt = _soup([(1.2, 1.1, 1)] * 3)
@@ -180,6 +216,10 @@ def test_a_flat_part_and_a_shrink():
 
 def test_inputs_are_checked():
     P, ls = _soup([(1, 1, 1)] * 3)
+    y, img = _noisy_map(P, P)
+    for bad in ({"bar": 1.0}, {"bar_share": 1.5}):
+        with pytest.raises(ValueError, match="bar"):
+            fit_components(y, P, img, ls, ls, **bad)
     img = np.zeros(len(P), dtype=int)
     with pytest.raises(ValueError, match="one entry per point"):
         fit_components(P, P, img[:-1], ls, ls)

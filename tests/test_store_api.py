@@ -180,6 +180,26 @@ def test_soups_are_mapped_part_to_part(run):
     assert (st.transfer(a, b, verts) != st.transfer(a, b, verts, conversion="deformed")).any()
 
 
+def test_parts_map_stages_are_the_two_conversions(run):
+    # parts_map (the benchmarks' view of a pair) keeps the deformed map and the fit: they
+    # must be what transfer gives by "deformed" and "parts", not a second implementation
+    from fmapflow.workflow.conversion import parts_map
+
+    st = fmapflow.open_store(run)
+    a, b = st.ids[0], st.ids[2]
+    pm = parts_map(st, a, b)
+    rows = np.arange(st.basis(a).n_vertices)
+    np.testing.assert_array_equal(pm.image, st.transfer_rows(a, b, rows))
+    np.testing.assert_array_equal(pm.deformed, st.transfer_rows(a, b, rows,
+                                                                conversion="deformed"))
+    assert pm.fitted.any() and (pm.image[~pm.fitted] == pm.deformed[~pm.fitted]).all()
+    assert pm.positions.shape == (rows.size, 3) and pm.unit > 0
+    # a shape onto itself is not fitted
+    assert not parts_map(st, a, a).fitted.any()
+    with pytest.raises(InputError, match="no shape 'nope'"):
+        parts_map(st, a, "nope")
+
+
 def test_without_meshes_point_maps_fall_back_to_the_embedding(run, monkeypatch, caplog):
     st = fmapflow.open_store(run)
     a, b = st.ids[0], st.ids[3]

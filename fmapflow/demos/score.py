@@ -26,9 +26,27 @@ from ..synth.chairs import true_correspondence
 from ..synth.collection import load_truth
 from ..workflow.stored import open_store
 
-__all__ = ["CURVE_THRESHOLDS", "score_generated"]
+__all__ = ["CURVE_THRESHOLDS", "sample_pairs", "score_generated"]
 
 CURVE_THRESHOLDS = np.linspace(0.0, 0.25, 26)
+
+
+def sample_pairs(run, n_pairs: int, rng: np.random.Generator) -> dict[str, list]:
+    """Random ordered shape pairs of a run, ``n_pairs`` within a level-1 group and as many
+    across groups (fewer if the run has too few): ``{"same group": [(source, target),
+    ...], "across groups": [...]}``.  ``run``: a
+    :class:`~fmapflow.workflow.stored.StoredNetwork`."""
+    ids = run.network.shape_ids
+    g_of = {sid: g for g, mem in enumerate(run.level1_groups) for sid in mem}
+    cats: dict[str, list[tuple[str, str]]] = {"same group": [], "across groups": []}
+    tries = 0
+    while min(len(v) for v in cats.values()) < n_pairs and tries < 100 * n_pairs:
+        tries += 1
+        a, b = rng.choice(len(ids), 2, replace=False)
+        ca = "same group" if g_of[ids[a]] == g_of[ids[b]] else "across groups"
+        if len(cats[ca]) < n_pairs:
+            cats[ca].append((ids[a], ids[b]))
+    return cats
 
 
 def score_generated(
@@ -66,19 +84,9 @@ def score_generated(
         ``points`` and ``curve`` (fraction within each of :data:`CURVE_THRESHOLDS`).
     """
     run = open_store(store)
-    net = run.network
     cfg = run.config
     rng = np.random.default_rng(seed)
-    ids = net.shape_ids
-    g_of = {sid: g for g, mem in enumerate(run.level1_groups) for sid in mem}
-    cats: dict[str, list[tuple[str, str]]] = {"same group": [], "across groups": []}
-    tries = 0
-    while min(len(v) for v in cats.values()) < n_pairs and tries < 100 * n_pairs:
-        tries += 1
-        a, b = rng.choice(len(ids), 2, replace=False)
-        ca = "same group" if g_of[ids[a]] == g_of[ids[b]] else "across groups"
-        if len(cats[ca]) < n_pairs:
-            cats[ca].append((ids[a], ids[b]))
+    cats = sample_pairs(run, n_pairs, rng)
     truth_dir = Path(truth_dir)
     cache: dict[str, Any] = {}
 

@@ -15,7 +15,9 @@ mostly (``share``) in one target component by the per-axis affine map between th
 axis-aligned boxes in the common (aligned) frame, and takes the nearest vertex of that
 component.  The other components keep the map they had: a component split across
 several target components (five slats facing a solid panel and two posts) has no single
-counterpart.
+counterpart.  A *bar* (a rail, a stretcher: a box much longer along one axis) only votes
+for target components that extend along its axis, so that the leg a rail touches does
+not take it over.
 
 It is the last step of ``fmapflow transfer --conversion parts`` (the default of rigid and
 upright runs) when both shapes are soups (:mod:`fmapflow.workflow.conversion`); a pair in
@@ -38,6 +40,31 @@ def _members(labels: np.ndarray, n: int) -> list[np.ndarray]:
     return [order[bounds[k] : bounds[k + 1]] for k in range(n)]
 
 
+def _extents(x: np.ndarray, labels: np.ndarray, n: int) -> np.ndarray:
+    """Box extents (n, 3) of the labelled points (0 for a label without points)."""
+    lo, hi = np.full((n, 3), np.inf), np.full((n, 3), -np.inf)
+    np.minimum.at(lo, labels, x)
+    np.maximum.at(hi, labels, x)
+    return np.where(np.isfinite(hi - lo), hi - lo, 0.0)
+
+
+def _bar_votes(votes, y, ls, pt, lt, bar: float, bar_share: float):
+    """The votes of each bar (see :func:`fit_components`) kept only for target components
+    along its axis, where those make ``bar_share`` of its votes (sparse: soups can have
+    thousands of components)."""
+    n_cs, n_ct = votes.shape
+    es, et = _extents(y, ls, n_cs), _extents(pt, lt, n_ct)
+    ordered = np.sort(es, axis=1)
+    is_bar = ordered[:, 2] >= bar * np.maximum(ordered[:, 1], 1e-300)
+    v = votes.tocoo()
+    c, d = v.row, v.col
+    along = ~is_bar[c] | (et[d, es.argmax(axis=1)[c]] >= et[d].max(axis=1) / bar)
+    kept = np.bincount(c, weights=np.where(along, v.data, 0.0), minlength=n_cs)
+    use = kept >= bar_share * np.bincount(c, weights=v.data, minlength=n_cs)
+    keep = along | ~use[c]
+    return sp.csr_matrix((v.data[keep], (c[keep], d[keep])), shape=(n_cs, n_ct))
+
+
 def fit_components(
     positions: np.ndarray,
     points_tgt: np.ndarray,
@@ -48,6 +75,8 @@ def fit_components(
     share: float = 0.7,
     clamp: float = 10.0,
     body_share: float = 0.5,
+    bar: float | None = 2.0,
+    bar_share: float = 0.3,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Source components snapped onto the target component most of each maps to.
 
@@ -80,6 +109,19 @@ def fit_components(
         A target component into which two or more source components land that hold
         more than this fraction of the source's points is taken for a welded body, not a
         part, and nothing is fitted onto it.
+    bar : float or None
+        A *bar*: a source component whose box is at least ``bar`` times longer along one
+        axis than along the next.  Its points vote only for target components that
+        extend along that axis at least ``1 / bar`` of their own longest extent, so a rail
+        (horizontal) is not fitted onto the leg (vertical) it touches, provided such
+        votes make ``bar_share`` of its points.  The frame is the common aligned one, so
+        this assumes aligned shapes, as the spatial matchers make them.  None: off.
+        Measured within 0.10 (every vertex of 60 pairs per category, same group /
+        across, ``benchmarks/bench_part_errors.py``): 240 chairs at 3 levels .9075 /
+        .8653 -> .9123 / .8753, 120 chairs at 2 levels .9037 / .8787 -> .9030 / .8848
+        (``bar`` 3: .9110 / .8725 and .9030 / .8822; ``bar_share`` .5: .9094 / .8736).
+    bar_share : float
+        See ``bar``.
 
     Returns
     -------
@@ -102,6 +144,8 @@ def fit_components(
     if not 0.5 < share <= 1.0 or clamp < 1.0 or not 0.0 < body_share <= 1.0:
         raise ValueError("share must be in (0.5, 1] (one target component at most), "
                          "clamp >= 1 and body_share in (0, 1]")
+    if (bar is not None and bar <= 1.0) or not 0.0 <= bar_share <= 1.0:
+        raise ValueError("bar must be > 1 (or None) and bar_share in [0, 1]")
     if (ls < 0).any() or (lt < 0).any() or ((img < -1) | (img >= n_t)).any():
         raise ValueError("labels must be >= 0 and image in [-1, n_tgt)")
     out, fitted = img.copy(), np.zeros(n_s, dtype=bool)
@@ -115,9 +159,11 @@ def fit_components(
     n_cs, n_ct = int(ls.max()) + 1, int(lt.max()) + 1
     votes = sp.coo_matrix((np.ones(int(voter.sum())), (ls[voter], lt[img[voter]])),
                           shape=(n_cs, n_ct)).tocsr()
+    if bar is not None:
+        votes = _bar_votes(votes, y[voter], ls[voter], pt, lt, bar, bar_share)
     best = np.asarray(votes.argmax(axis=1)).ravel()
     top = np.asarray(votes.max(axis=1).todense()).ravel()
-    total = np.bincount(ls[voter], minlength=n_cs)
+    total = np.asarray(votes.sum(axis=1)).ravel()
     chosen = np.flatnonzero((total > 0) & (top >= share * np.maximum(total, 1)))
     # several components that make up most of the source, all landing in one target
     # component: that is a welded body, not a part (one-to-one fits stay allowed)

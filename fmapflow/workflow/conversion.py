@@ -38,6 +38,7 @@ components: there parts is deformed.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -51,8 +52,8 @@ from ..maps.pointmap import fmap_to_pointmap, guided_pointmap
 from ..maps.registry import MATCHERS
 from ..network.refine import latent_pointmap
 
-__all__ = ["CONVERSIONS", "GUIDED_CANDIDATES", "alignment_prior", "convert_rows",
-           "network_embeddings", "resolve_conversion"]
+__all__ = ["CONVERSIONS", "GUIDED_CANDIDATES", "PartsMap", "alignment_prior", "convert_rows",
+           "network_embeddings", "parts_map", "resolve_conversion"]
 
 log = get_logger("fmapflow.workflow")
 
@@ -126,6 +127,104 @@ def alignment_prior(target: Shape, image: np.ndarray) -> tuple[np.ndarray, np.nd
     return prior, points
 
 
+@dataclass(frozen=True, eq=False)
+class PartsMap:
+    """Every stage of the parts conversion of one pair: what :func:`parts_map` returns.
+
+    Attributes
+    ----------
+    positions : ndarray, shape (n_src, 3)
+        Every source vertex bent onto the target (:func:`~fmapflow.maps.deform.deform_prior`
+        of the matcher's alignment); NaN rows where the matcher placed none.
+    points : ndarray, shape (n_tgt, 3)
+        Target vertices.
+    unit : float
+        sqrt(target area): the benchmarks divide errors by it.
+    deformed : ndarray of int64, shape (n_src,)
+        The deformed conversion's map (target rows; -1 for none).
+    image : ndarray of int64, shape (n_src,)
+        The parts conversion's map: ``deformed`` with the fitted components refitted.
+    fitted : ndarray of bool, shape (n_src,)
+        The vertices a component fit moved (none unless both shapes are soups).
+    """
+
+    positions: np.ndarray
+    points: np.ndarray
+    unit: float
+    deformed: np.ndarray
+    image: np.ndarray
+    fitted: np.ndarray
+
+
+def _embeddings(st, source: str, target: str, evecs_src: np.ndarray, evecs_tgt: np.ndarray,
+                *, reverse: bool) -> tuple[tuple, tuple | None]:
+    """The network's embeddings source -> target and, with ``reverse``, target -> source
+    (a refined network has one latent space for both directions)."""
+    if stored_refined(st.config):
+        net = st.network
+        Ai, Aj = net.Y_pinv[net.index(source)], net.Y_pinv[net.index(target)]
+        emb = network_embeddings(evecs_src, evecs_tgt, Y_pinv_src=Ai, Y_pinv_tgt=Aj)
+        return emb, emb[::-1]
+    emb = network_embeddings(evecs_src, evecs_tgt, X=st.functional_map(source, target))
+    rev = (network_embeddings(evecs_tgt, evecs_src, X=st.functional_map(target, source))
+           if reverse else None)
+    return emb, rev
+
+
+def _soups(st, source: str, target: str) -> tuple[Shape, Shape] | None:
+    """The two cleaned meshes when both are polygon soups (more than one part) and
+    distinct shapes: the pairs the parts conversion fits."""
+    if source == target:
+        return None
+    src, tgt = st.checked_mesh(source), st.checked_mesh(target)
+    return (src, tgt) if src.n_parts > 1 and tgt.n_parts > 1 else None
+
+
+def _parts(guide, emb, rev, soups) -> PartsMap:
+    prior, points, unit = guide
+    y = deform_prior(prior / unit, points / unit, *emb, *rev) * unit
+    deformed = guided_pointmap(*emb, y, points, candidates=GUIDED_CANDIDATES)
+    if soups is None:
+        return PartsMap(y, points, unit, deformed, deformed, np.zeros(len(y), dtype=bool))
+    # each part snapped onto its counterpart (the whole map is needed: a part votes with
+    # all its points)
+    image, fitted = fit_components(y, points, deformed, soups[0].part_labels,
+                                   soups[1].part_labels)
+    return PartsMap(y, points, unit, deformed, image, fitted)
+
+
+def parts_map(st, source: str, target: str) -> PartsMap:
+    """The parts conversion of every vertex of ``source``, stage by stage.
+
+    What ``transfer --conversion parts`` computes for a pair, with the intermediate maps
+    kept (``benchmarks/bench_part_errors.py`` reads them to tell the errors of the
+    deformation from those of the component choice).
+
+    Parameters
+    ----------
+    st : StoredNetwork
+        An open store (:func:`fmapflow.open_store`).
+    source, target : str
+        Shape ids.
+
+    Returns
+    -------
+    PartsMap
+        Rows index the source's basis vertices (:meth:`StoredNetwork.vertex_ids`) and the
+        target's cleaned mesh vertices.
+
+    Raises
+    ------
+    InputError
+        When a mesh cannot be read or the matcher refuses the pair.
+    """
+    bs, bt = st.basis(source), st.basis(target)
+    every = np.arange(bs.n_vertices)
+    guide = _prior(st, source, target, every, explicit=True, mode="parts")
+    emb, rev = _embeddings(st, source, target, bs.evecs, bt.evecs, reverse=True)
+    return _parts(guide, emb, rev, _soups(st, source, target))
+
+
 def convert_rows(st, source: str, target: str, rows: np.ndarray, conversion: str) -> np.ndarray:
     """Target rows of source ``rows`` through a stored network ``st`` (a
     :class:`~fmapflow.workflow.stored.StoredNetwork`) by ``conversion``: the work of
@@ -136,33 +235,23 @@ def convert_rows(st, source: str, target: str, rows: np.ndarray, conversion: str
     every = np.arange(bs.n_vertices) if bent else rows
     guide = (_prior(st, source, target, every, explicit=conversion != "auto", mode=mode)
              if mode != "embedding" and rows.size else None)
-    if stored_refined(st.config):
-        net = st.network
-        Ai, Aj = net.Y_pinv[net.index(source)], net.Y_pinv[net.index(target)]
-        if guide is None:
-            return latent_pointmap(bs.evecs[rows], Ai, bt.evecs, Aj)
-        emb = network_embeddings(bs.evecs[every], bt.evecs, Y_pinv_src=Ai, Y_pinv_tgt=Aj)
-        rev = emb[::-1]  # one latent space for both directions
-    else:
-        X = st.functional_map(source, target)
-        if guide is None:
-            return fmap_to_pointmap(X, bs.evecs[rows], bt.evecs, method="nn")
-        emb = network_embeddings(bs.evecs[every], bt.evecs, X=X)
-        rev = (network_embeddings(bt.evecs, bs.evecs, X=st.functional_map(target, source))
-               if bent else None)
+    if guide is None:  # the embedding alone
+        if stored_refined(st.config):
+            net = st.network
+            return latent_pointmap(bs.evecs[rows], net.Y_pinv[net.index(source)], bt.evecs,
+                                   net.Y_pinv[net.index(target)])
+        return fmap_to_pointmap(st.functional_map(source, target), bs.evecs[rows],
+                                bt.evecs, method="nn")
+    emb, rev = _embeddings(st, source, target, bs.evecs[every], bt.evecs, reverse=bent)
     prior, points, unit = guide
-    if bent:
-        prior = deform_prior(prior / unit, points / unit, *emb, *rev) * unit
-        src = st.checked_mesh(source) if mode == "parts" and source != target else None
-        tgt = st.checked_mesh(target) if src is not None else None
-        if src is not None and src.n_parts > 1 and tgt.n_parts > 1:
-            # two soups: each part snapped onto its counterpart (the whole map is needed,
-            # a part votes with all its points)
-            image = guided_pointmap(*emb, prior, points, candidates=GUIDED_CANDIDATES)
-            return fit_components(prior, points, image, src.part_labels,
-                                  tgt.part_labels)[0][rows]
-        prior, emb = prior[rows], (emb[0][rows], emb[1])
-    return guided_pointmap(*emb, prior, points, candidates=GUIDED_CANDIDATES)
+    if not bent:
+        return guided_pointmap(*emb, prior, points, candidates=GUIDED_CANDIDATES)
+    soups = _soups(st, source, target) if mode == "parts" else None
+    if soups is not None:
+        return _parts(guide, emb, rev, soups).image[rows]
+    prior = deform_prior(prior / unit, points / unit, *emb, *rev) * unit
+    return guided_pointmap(emb[0][rows], emb[1], prior[rows], points,
+                           candidates=GUIDED_CANDIDATES)
 
 
 def _prior(st, source: str, target: str, rows: np.ndarray, *, explicit: bool,
