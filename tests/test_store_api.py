@@ -164,7 +164,7 @@ def test_guided_point_maps_beat_the_embedding_alone(run):
 def test_soups_are_mapped_part_to_part(run):
     # the generated chairs are polygon soups: the default conversion (parts) snaps each
     # part onto its counterpart, "deformed" stops before.  Measured on this run within
-    # 0.05 (same group / across): .809 / .497 against .571 / .342
+    # 0.05 (same group / across), before the bar rule: .809 / .497 against .571 / .342
     from fmapflow.demos.score import score_generated
 
     res = score_generated(run, run.parent / "coll" / "truth", n_pairs=12, n_vertices=200,
