@@ -180,9 +180,15 @@ def _soups(st, source: str, target: str) -> tuple[Shape, Shape] | None:
     return (src, tgt) if src.n_parts > 1 and tgt.n_parts > 1 else None
 
 
-def _parts(guide, emb, rev, soups) -> PartsMap:
+def _bent(guide, emb, rev) -> np.ndarray:
+    """The prior of ``guide`` bent onto the target (every row; at unit target area)."""
     prior, points, unit = guide
-    y = deform_prior(prior / unit, points / unit, *emb, *rev) * unit
+    return deform_prior(prior / unit, points / unit, *emb, *rev) * unit
+
+
+def _parts(guide, emb, rev, soups) -> PartsMap:
+    _, points, unit = guide
+    y = _bent(guide, emb, rev)
     deformed = guided_pointmap(*emb, y, points, candidates=GUIDED_CANDIDATES)
     if soups is None:
         return PartsMap(y, points, unit, deformed, deformed, np.zeros(len(y), dtype=bool))
@@ -249,8 +255,7 @@ def convert_rows(st, source: str, target: str, rows: np.ndarray, conversion: str
     soups = _soups(st, source, target) if mode == "parts" else None
     if soups is not None:
         return _parts(guide, emb, rev, soups).image[rows]
-    prior = deform_prior(prior / unit, points / unit, *emb, *rev) * unit
-    return guided_pointmap(emb[0][rows], emb[1], prior[rows], points,
+    return guided_pointmap(emb[0][rows], emb[1], _bent(guide, emb, rev)[rows], points,
                            candidates=GUIDED_CANDIDATES)
 
 
