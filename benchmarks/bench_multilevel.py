@@ -13,7 +13,12 @@ fresh store, and reports
   level-1 groups, next to the pairwise initial maps of the same pairs (the baseline from
   the same run),
 
-and writes them as JSON.  ``--speedup`` runs the same collection with 1 and with
+and writes them as JSON.  ``--set NAME=VALUE ...`` changes the run's ``Config`` fields;
+``--against NAME=VALUE ...`` runs the same collection a second time, after the first and
+with the same workers, with those fields changed (e.g. ``refine_size=60``: the issue's
+cost of the consistent refinement), scores both on the same pairs and reports the ratios
+second / first (wall, task seconds per stage, level-1 group tasks and their breakdown).
+``--speedup`` runs the same collection with 1 and with
 ``--workers`` workers (two fresh stores) and reports the ratio, next to the machine's own
 ceiling measured in the same invocation: the throughput of ``--workers`` processes running
 the same CPU-bound kernel (kNN bases of a few chairs) at once against one process alone.
@@ -24,6 +29,8 @@ Examples::
 
     .venv/bin/python benchmarks/bench_multilevel.py --count 8401 --workers 2
     .venv/bin/python benchmarks/bench_multilevel.py --count 1000 --workers 2 --speedup
+    .venv/bin/python benchmarks/bench_multilevel.py --count 8401 --workers 2 --levels 3 \
+        --against refine_size=60 --out benchmarks/results/multilevel_8401_refine.json
 """
 
 from __future__ import annotations
@@ -40,7 +47,10 @@ import resource  # noqa: E402
 import shutil  # noqa: E402
 import subprocess  # noqa: E402
 import time  # noqa: E402
+from dataclasses import asdict  # noqa: E402
 from pathlib import Path  # noqa: E402
+
+from bench_config_ab import LEVEL1, parse_assignments  # noqa: E402
 
 from fmapflow.config import Config  # noqa: E402
 from fmapflow.demos import score_generated  # noqa: E402
@@ -48,6 +58,7 @@ from fmapflow.log import configure  # noqa: E402
 from fmapflow.maps.registry import matcher_names  # noqa: E402
 from fmapflow.synth.collection import write_collection  # noqa: E402
 from fmapflow.workflow.run import connect, run_collection  # noqa: E402
+from fmapflow.workflow.store import RunStore  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -98,8 +109,16 @@ def one_run(shapes: Path, store: Path, workers: int, cfg: Config, memory_limit: 
         summary = run_collection(shapes, store, config=cfg, client=client)
         rss = client.run(_peak_rss_mib)
     wall = time.perf_counter() - t0
+    st = RunStore(store)
+    marks = [st.finished(f"levels/1/{g}")["summary"]
+             for g in range(len(st.meta["hierarchy"]["levels"][0]))]
+    level1 = {k: sum(m.get(k, 0.0) for m in marks) for k in LEVEL1}
+    level1["refine_seconds"] = sum(m.get("refine", {}).get("seconds", 0.0) for m in marks)
+    level1["groups"] = len(marks)
     return {
         "workers": workers,
+        "config": asdict(cfg),
+        "level1": level1,
         "wall_seconds": wall,
         "run_seconds": summary["seconds"],
         "stage_finished_at": summary["stage_finished_at"],
@@ -115,6 +134,18 @@ def one_run(shapes: Path, store: Path, workers: int, cfg: Config, memory_limit: 
         # --gantt draws it)
         "timeline": summary.get("timeline", []),
     }
+
+
+def _ratios(a: dict, b: dict) -> dict:
+    """Second run / first run: wall, task seconds of every stage, level-1 breakdown."""
+    out = {"wall": b["wall_seconds"] / a["wall_seconds"]}
+    for stage, t in a["stage_task_seconds"].items():
+        if t > 0 and stage in b["stage_task_seconds"]:
+            out[f"task seconds {stage}"] = b["stage_task_seconds"][stage] / t
+    for k in LEVEL1:
+        if a["level1"].get(k):
+            out[f"level1 {k}"] = b["level1"][k] / a["level1"][k]
+    return out
 
 
 def main() -> None:
@@ -136,8 +167,15 @@ def main() -> None:
     ap.add_argument("--resume", action="store_true",
                     help="keep an existing store and resume it (figures then cover this "
                     "invocation only; 'stages' says what was skipped)")
+    ap.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE",
+                    help="Config fields of the run (e.g. refine_size=60)")
+    ap.add_argument("--against", nargs="*", default=None, metavar="NAME=VALUE",
+                    help="run the collection again after the first run, with these Config "
+                    "fields changed, and report the ratios (second / first)")
     ap.add_argument("--out", default=None, help="JSON (default results/multilevel_<N>.json)")
     args = ap.parse_args()
+    if args.against is not None and args.speedup:
+        ap.error("--against and --speedup are separate experiments: give one")
     configure(0)
     work = Path(args.work)
     coll = work / f"chairs-{args.count}"
@@ -145,8 +183,10 @@ def main() -> None:
     write_collection(coll, family="chairs", count=args.count, seed=0)
     gen = time.perf_counter() - t0
     print(f"collection of {args.count} chairs ready in {gen:.1f} s", flush=True)
-    cfg = Config(group_size=args.group_size, levels=args.levels, pair_knn=args.pair_knn,
-                 latent_knn=args.latent_knn, matcher=args.matcher)
+    settings = {"group_size": args.group_size, "levels": args.levels,
+                "pair_knn": args.pair_knn, "latent_knn": args.latent_knn,
+                "matcher": args.matcher, **parse_assignments(args.set)}
+    cfg = Config(**settings)
     tag = "" if args.matcher == "auto" else f"-{args.matcher}"
     runs = []
     ceiling = None
@@ -158,14 +198,27 @@ def main() -> None:
     for w in counts:
         store = work / f"run-{args.count}{tag}-w{w}.zarr"
         r = one_run(coll / "shapes", store, w, cfg, args.memory_limit, resume=args.resume)
-        print(json.dumps(r, indent=1), flush=True)
+        print(json.dumps({k: v for k, v in r.items() if k != "timeline"}, indent=1),
+              flush=True)
         runs.append(r)
     best = work / f"run-{args.count}{tag}-w{args.workers}.zarr"
+    second = None
+    if args.against is not None:
+        cfg_b = Config(**{**settings, **parse_assignments(args.against)})
+        second = work / f"run-{args.count}{tag}-w{args.workers}-b.zarr"
+        r = one_run(coll / "shapes", second, args.workers, cfg_b, args.memory_limit,
+                    resume=args.resume)
+        print(json.dumps({k: v for k, v in r.items() if k != "timeline"}, indent=1),
+              flush=True)
+        runs.append(r)
     t1 = time.perf_counter()
     acc = score_generated(best, coll / "truth", n_pairs=args.eval_pairs, seed=1)
-    for cat in acc.values():
-        for v in cat.values():
-            v.pop("curve", None)
+    acc_b = (score_generated(second, coll / "truth", n_pairs=args.eval_pairs, seed=1)
+             if second is not None else None)
+    for a in (acc, acc_b or {}):
+        for cat in a.values():
+            for v in cat.values():
+                v.pop("curve", None)
     result = {
         "benchmark": "multilevel",
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
@@ -177,10 +230,18 @@ def main() -> None:
                    "memory_limit": args.memory_limit},
         "generate_seconds": gen,
         "runs": runs,
+        "settings": settings,
         "accuracy": acc,
         "score_seconds": time.perf_counter() - t1,
         "driver_peak_rss_mib": _peak_rss_mib(),
     }
+    if second is not None:
+        a, b = runs
+        result["against"] = parse_assignments(args.against)
+        result["accuracy_against"] = acc_b
+        result["ratios"] = _ratios(a, b)
+        print("second / first: " + ", ".join(f"{k} {v:.2f}" for k, v in
+                                             result["ratios"].items()))
     if args.speedup:
         result["speedup"] = runs[0]["wall_seconds"] / runs[1]["wall_seconds"]
         result["machine_ceiling"] = ceiling
