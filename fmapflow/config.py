@@ -209,7 +209,8 @@ def refinement_defaults(config: Config, manifold) -> tuple[int, str]:
         kNN-graph bases are not intrinsic: 40 generated chairs fell .842 -> .569 within
         0.10 (30 others .859 -> .854).  Off above one level: on 900 generated chairs (3
         levels) the refined latent spaces made the run 2.2 times as long (level 2: x7.3)
-        and the across-group accuracy fell .817 -> .802;
+        and the across-group accuracy fell .817 -> .802; on the 8401 chairs (3 levels,
+        2 workers) the refinement alone took 42 % of a level-1 group task (9.9 of 23.6 s);
       - upright, off: COSEG label transfer .847 -> .812, co-segmentation .975 -> .955.
 
       Co-segmentation and exploration read a refined network at ``basis_size``

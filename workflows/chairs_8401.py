@@ -7,6 +7,10 @@ resume after a crash; ``fmapflow status --store WORK/run.zarr`` shows the progre
 
     .venv/bin/python workflows/chairs_8401.py --work /data/fmapflow --workers 2
     .venv/bin/python workflows/chairs_8401.py --work /shared/fmapflow --scheduler-file s.json
+
+``--refine-size 60`` turns the consistent refinement on: off by default on these polygon
+soups, where it lowers the maps and takes 42 % of a level-1 group task
+(benchmarks/README.md, "Multi-level workflow").
 """
 
 from __future__ import annotations
@@ -30,6 +34,9 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--scheduler", default=None)
     ap.add_argument("--scheduler-file", default=None)
+    ap.add_argument("--refine-size", type=int, default=None,
+                    help="consistent refinement up to this many eigenfunctions per shape "
+                    "(default: the run's own rule, which leaves it off on soups)")
     args = ap.parse_args()
     configure(0)
     work = Path(args.work)
@@ -37,7 +44,8 @@ def main() -> None:
     log.info("collection: %s", coll)
     summary = run_collection(
         work / "collection" / "shapes", work / "run.zarr",
-        config=Config(group_size=30, levels=3, pair_knn=10), workers=args.workers,
+        config=Config(group_size=30, levels=3, pair_knn=10, refine_size=args.refine_size),
+        workers=args.workers,
         scheduler=args.scheduler, scheduler_file=args.scheduler_file,
     )
     log.info("summary: %s", json.dumps(
