@@ -60,12 +60,24 @@ def parse_assignments(items: list[str]) -> dict:
     return out
 
 
+def level1_breakdown(store) -> dict:
+    """The level-1 group summaries of a finished store summed: bases, matching, (7), (8),
+    the whole tasks, the refinement, and the number of groups."""
+    from fmapflow.workflow.store import RunStore
+
+    st = RunStore(store)
+    marks = [st.finished(f"levels/1/{g}")["summary"]
+             for g in range(len(st.meta["hierarchy"]["levels"][0]))]
+    out = {k: sum(m.get(k, 0.0) for m in marks) for k in LEVEL1}
+    out["refine_seconds"] = sum(m.get("refine", {}).get("seconds", 0.0) for m in marks)
+    out["groups"] = len(marks)
+    return out
+
+
 def child(args: argparse.Namespace) -> None:
     """One run (called in a subprocess): run, sum the level-1 breakdown, score."""
     from fmapflow.demos import score_generated
     from fmapflow.workflow.run import connect, run_collection
-    from fmapflow.workflow.store import RunStore
-
     settings = json.loads(args.child)
     cfg = Config(**settings)
     store = Path(args.store)
@@ -75,10 +87,7 @@ def child(args: argparse.Namespace) -> None:
         summary = run_collection(Path(args.collection) / "shapes", store, config=cfg,
                                  client=client)
     wall = time.perf_counter() - t0
-    st = RunStore(store)
-    groups = st.meta["hierarchy"]["levels"][0]
-    marks = [st.finished(f"levels/1/{g}")["summary"] for g in range(len(groups))]
-    level1 = {k: sum(m.get(k, 0.0) for m in marks) for k in LEVEL1}
+    level1 = level1_breakdown(store)
     acc = score_generated(store, Path(args.collection) / "truth", n_pairs=args.eval_pairs,
                           seed=1)
     Path(args.result).write_text(json.dumps({

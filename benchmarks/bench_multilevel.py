@@ -18,6 +18,8 @@ and writes them as JSON.  ``--set NAME=VALUE ...`` changes the run's ``Config`` 
 with the same workers, with those fields changed (e.g. ``refine_size=60``: the issue's
 cost of the consistent refinement), scores both on the same pairs and reports the ratios
 second / first (wall, task seconds per stage, level-1 group tasks and their breakdown).
+It needs a named ``--matcher``: ``auto``'s probe weighs the refinement, so two runs that
+differ in it can get different matchers (rigid and upright on 40 chairs).
 ``--speedup`` runs the same collection with 1 and with
 ``--workers`` workers (two fresh stores) and reports the ratio, next to the machine's own
 ceiling measured in the same invocation: the throughput of ``--workers`` processes running
@@ -30,7 +32,8 @@ Examples::
     .venv/bin/python benchmarks/bench_multilevel.py --count 8401 --workers 2
     .venv/bin/python benchmarks/bench_multilevel.py --count 1000 --workers 2 --speedup
     .venv/bin/python benchmarks/bench_multilevel.py --count 8401 --workers 2 --levels 3 \
-        --against refine_size=60 --out benchmarks/results/multilevel_8401_refine.json
+        --matcher rigid --against refine_size=60 \
+        --out benchmarks/results/multilevel_8401_refine.json
 """
 
 from __future__ import annotations
@@ -50,7 +53,7 @@ import time  # noqa: E402
 from dataclasses import asdict  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from bench_config_ab import LEVEL1, parse_assignments  # noqa: E402
+from bench_config_ab import LEVEL1, level1_breakdown, parse_assignments  # noqa: E402
 
 from fmapflow.config import Config  # noqa: E402
 from fmapflow.demos import score_generated  # noqa: E402
@@ -58,7 +61,6 @@ from fmapflow.log import configure  # noqa: E402
 from fmapflow.maps.registry import matcher_names  # noqa: E402
 from fmapflow.synth.collection import write_collection  # noqa: E402
 from fmapflow.workflow.run import connect, run_collection  # noqa: E402
-from fmapflow.workflow.store import RunStore  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -109,12 +111,7 @@ def one_run(shapes: Path, store: Path, workers: int, cfg: Config, memory_limit: 
         summary = run_collection(shapes, store, config=cfg, client=client)
         rss = client.run(_peak_rss_mib)
     wall = time.perf_counter() - t0
-    st = RunStore(store)
-    marks = [st.finished(f"levels/1/{g}")["summary"]
-             for g in range(len(st.meta["hierarchy"]["levels"][0]))]
-    level1 = {k: sum(m.get(k, 0.0) for m in marks) for k in LEVEL1}
-    level1["refine_seconds"] = sum(m.get("refine", {}).get("seconds", 0.0) for m in marks)
-    level1["groups"] = len(marks)
+    level1 = level1_breakdown(store)
     return {
         "workers": workers,
         "config": asdict(cfg),
@@ -176,6 +173,9 @@ def main() -> None:
     args = ap.parse_args()
     if args.against is not None and args.speedup:
         ap.error("--against and --speedup are separate experiments: give one")
+    if args.against is not None and args.matcher == "auto":
+        ap.error("--against needs a named --matcher: the auto probe weighs the run's "
+                 "settings (the refinement), so the two runs could match differently")
     configure(0)
     work = Path(args.work)
     coll = work / f"chairs-{args.count}"
