@@ -388,3 +388,19 @@ def test_a_pair_the_matcher_refuses_falls_back_to_the_embedding(run, monkeypatch
     assert "no alignment of this pair" in caplog.text and st.conversion_fallbacks == 1
     with pytest.raises(InputError, match="no alignment"):
         st.transfer(a, b, verts, conversion="deformed")
+
+
+def test_hierarchy_pairs_of_a_run_are_its_groups(run):
+    # on a 2-level run "level 1" is score_generated's "same group", "level 2" the rest
+    from fmapflow.demos.score import hierarchy_pairs, score_generated
+
+    st = fmapflow.open_store(run)
+    cats = hierarchy_pairs(st, 6, np.random.default_rng(0))
+    assert list(cats) == ["level 1", "level 2"]
+    group = {s: g for g, mem in enumerate(st.level1_groups) for s in mem}
+    assert all(group[a] == group[b] for a, b in cats["level 1"])
+    assert all(group[a] != group[b] for a, b in cats["level 2"])
+    res = score_generated(run, run.parent / "coll" / "truth", pairs=cats, n_vertices=50,
+                          baseline=False)
+    assert set(res) == set(cats)
+    assert all(res[c]["network"]["pairs"] == len(cats[c]) for c in cats)

@@ -26,7 +26,7 @@ from ..synth.chairs import true_correspondence
 from ..synth.collection import load_truth
 from ..workflow.stored import open_store
 
-__all__ = ["CURVE_THRESHOLDS", "sample_pairs", "score_generated"]
+__all__ = ["CURVE_THRESHOLDS", "hierarchy_pairs", "sample_pairs", "score_generated"]
 
 CURVE_THRESHOLDS = np.linspace(0.0, 0.25, 26)
 
@@ -35,7 +35,12 @@ def sample_pairs(run, n_pairs: int, rng: np.random.Generator) -> dict[str, list]
     """Random ordered shape pairs of a run, ``n_pairs`` within a level-1 group and as many
     across groups (fewer if the run has too few): ``{"same group": [(source, target),
     ...], "across groups": [...]}``.  ``run``: a
-    :class:`~fmapflow.workflow.stored.StoredNetwork`."""
+    :class:`~fmapflow.workflow.stored.StoredNetwork`.
+
+    Pairs are drawn at random and sorted into their category until both are full; where
+    too few of them fall within a group (large collections), the rest of the same-group
+    pairs are drawn among the pairs within groups directly, each equally likely.  Pairs
+    may repeat."""
     ids = run.network.shape_ids
     g_of = {sid: g for g, mem in enumerate(run.level1_groups) for sid in mem}
     cats: dict[str, list[tuple[str, str]]] = {"same group": [], "across groups": []}
@@ -46,7 +51,89 @@ def sample_pairs(run, n_pairs: int, rng: np.random.Generator) -> dict[str, list]
         ca = "same group" if g_of[ids[a]] == g_of[ids[b]] else "across groups"
         if len(cats[ca]) < n_pairs:
             cats[ca].append((ids[a], ids[b]))
+    short = n_pairs - len(cats["same group"])
+    if short > 0:
+        # a large collection: random pairs rarely share a group (30 of 8401 shapes: 1 in
+        # 280), so draw the rest of them among the pairs within groups, each equally likely
+        members: dict[int, list[str]] = {}
+        for sid in ids:
+            members.setdefault(g_of[sid], []).append(sid)
+        partners = np.array([len(members[g_of[sid]]) - 1 for sid in ids])
+        if partners.sum() > 0:
+            offsets = np.concatenate([[0], np.cumsum(partners)])
+            for c in rng.integers(0, int(offsets[-1]), short):
+                a = int(np.searchsorted(offsets, c, side="right") - 1)
+                others = [x for x in members[g_of[ids[a]]] if x != ids[a]]
+                cats["same group"].append((ids[a], others[int(c - offsets[a])]))
     return cats
+
+
+def group_paths(run) -> dict[str, tuple[int, ...]]:
+    """Every shape's groups from level 1 up: ``{id: (level-1 group, level-2 group, ...)}``.
+    ``run``: a :class:`~fmapflow.workflow.stored.StoredNetwork`."""
+    levels = run.meta["hierarchy"]["levels"]
+    ids = run.ids
+    parent = [{sub: k for k, subs in enumerate(up) for sub in subs} for up in levels[1:]]
+    out = {}
+    for g, mem in enumerate(levels[0]):
+        path = [g]
+        for p in parent:
+            path.append(p[path[-1]])
+        for s in mem:
+            out[ids[s]] = tuple(path)
+    return out
+
+
+def hierarchy_pairs(run, n_pairs: int, rng: np.random.Generator) -> dict[str, list]:
+    """Random ordered shape pairs by where the hierarchy first joins them.
+
+    Category ``"level L"`` holds pairs whose shapes share a level-L group but no group
+    below it: their map passes through the solves of levels 1..L only (composition (10)).
+    Each category gets ``n_pairs`` pairs drawn uniformly among its pairs (fewer if it has
+    fewer); a run of one level has only ``"level 1"``.
+
+    Parameters
+    ----------
+    run : StoredNetwork
+    n_pairs : int
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    dict
+        ``{"level 1": [(source, target), ...], "level 2": [...], ...}``, only the
+        categories that have pairs, lowest level first.
+    """
+    paths = group_paths(run)
+    kept = set(run.network.shape_ids)
+    ids = [s for s in run.ids if s in kept and s in paths]
+    depth = len(paths[ids[0]]) if ids else 0
+    # members of every group, level by level (group numbers are per level)
+    members = [{} for _ in range(depth)]
+    for s in ids:
+        for L, g in enumerate(paths[s]):
+            members[L].setdefault(g, []).append(s)
+
+    def group(s: str, L: int) -> list[str]:  # L = 0: the shape itself
+        return [s] if L == 0 else members[L - 1][paths[s][L - 1]]
+
+    by_level: dict[int, list[tuple[str, str]]] = {}
+    for L in range(1, depth + 1):
+        # every pair joined at level L exactly is drawn with the same chance: a source
+        # with weight = its number of such partners, then one of them
+        count = np.array([len(group(s, L)) - len(group(s, L - 1)) for s in ids])
+        total = int(count.sum())
+        if total == 0:
+            continue
+        offsets = np.concatenate([[0], np.cumsum(count)])
+        pairs = []
+        for c in np.sort(rng.choice(total, min(n_pairs, total), replace=False)):
+            a = int(np.searchsorted(offsets, c, side="right") - 1)
+            below = set(group(ids[a], L - 1))
+            partners = [b for b in group(ids[a], L) if b not in below]
+            pairs.append((ids[a], partners[int(c - offsets[a])]))
+        by_level[L] = pairs
+    return {f"level {L}": p for L, p in sorted(by_level.items())}
 
 
 def score_generated(
@@ -58,6 +145,7 @@ def score_generated(
     seed: int = 0,
     baseline: bool = True,
     conversions: tuple[str, ...] = (),
+    pairs: dict[str, list] | None = None,
 ) -> dict[str, Any]:
     """Accuracy of a run's maps against ``truth_dir/<id>.npz`` (``fmapflow generate``).
 
@@ -76,6 +164,10 @@ def score_generated(
     conversions : tuple of str
         Also score the network's maps by these point-map conversions, as
         ``"network (<name>)"`` (:meth:`~fmapflow.workflow.stored.StoredNetwork.transfer`).
+    pairs : dict, optional
+        The pairs to score, ``{category: [(source, target), ...]}`` (e.g.
+        :func:`hierarchy_pairs`), instead of :func:`sample_pairs`' ``n_pairs`` per
+        category; the random vertices still come from ``seed``.
 
     Returns
     -------
@@ -86,7 +178,7 @@ def score_generated(
     run = open_store(store)
     cfg = run.config
     rng = np.random.default_rng(seed)
-    cats = sample_pairs(run, n_pairs, rng)
+    cats = sample_pairs(run, n_pairs, rng) if pairs is None else pairs
     truth_dir = Path(truth_dir)
     cache: dict[str, Any] = {}
 
