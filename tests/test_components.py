@@ -231,3 +231,31 @@ def test_inputs_are_checked():
         fit_components(P, P, img + len(P), ls, ls)
     with pytest.raises(ValueError, match=r"\(n, 3\)"):
         fit_components(P[:, :2], P, img, ls, ls)
+
+
+def test_box_map_in_the_unbent_frame():
+    # the votes come from bent positions (a bend that squashes the top half of every part
+    # towards its middle, as a smooth field can); the box map, run on those, puts points
+    # off their counterparts, and run on the unbent (similarity) placement, exactly on them
+    P, ls = _soup([(1, 1, 1)] * 3)
+    T, lt = _soup([(1.3, 1.0, 1.1), (1.6, 1.25, 1.6), (1.0, 1.4, 1.0)])
+    placed, img = _noisy_map(P, T)
+    bent = placed.copy()
+    for k in range(3):
+        m = ls == k
+        mid = np.median(placed[m, 1])
+        top = m & (placed[:, 1] > mid)
+        bent[top, 1] = mid + 0.5 * (placed[top, 1] - mid) ** 1.5 / max(
+            (placed[top, 1] - mid).max(), 1e-12) ** 0.5
+    on_bent, _ = fit_components(bent, T, img, ls, lt)
+    on_placed, fitted = fit_components(bent, T, img, ls, lt, box_positions=placed)
+    assert fitted.all()
+    np.testing.assert_allclose(T[on_placed], T, atol=1e-9)
+    assert np.mean(np.linalg.norm(T[on_bent] - T, axis=1) < 1e-9) < 0.8
+    # None is the positions themselves
+    same, _ = fit_components(bent, T, img, ls, lt, box_positions=bent)
+    np.testing.assert_array_equal(same, on_bent)
+    with pytest.raises(ValueError, match="box_positions"):
+        fit_components(bent, T, img, ls, lt, box_positions=placed[:-1])
+    with pytest.raises(ValueError, match="finite"):
+        fit_components(bent, T, img, ls, lt, box_positions=np.full_like(placed, np.nan))

@@ -77,6 +77,7 @@ def fit_components(
     body_share: float = 0.5,
     bar: float | None = 2.0,
     bar_share: float = 0.3,
+    box_positions: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Source components snapped onto the target component most of each maps to.
 
@@ -122,6 +123,17 @@ def fit_components(
         (``bar`` 3: .9110 / .8725 and .9030 / .8822; ``bar_share`` .5: .9094 / .8736).
     bar_share : float
         See ``bar``.
+    box_positions : ndarray, shape (n_src, 3), optional
+        The source points in the target's frame by an affine (here: similarity) placement,
+        for the box map only: the box of a fitted component is taken there and mapped
+        onto the target component's box, while the votes still come from ``image`` (of
+        the bent ``positions``).  A smooth bend distorts a part's own proportions; the
+        alignment before it keeps them, as the part's relative positions that the
+        generator's truth uses (instance-local coordinates).  Measured within 0.10 against
+        the bent positions (every vertex of 60 pairs per category, same group / across;
+        240 chairs seed 0 and 23 at 3 levels, 120 chairs seed 0 and 31 at 2 levels; seeds
+        23 and 31 never tuned on): -0.0 / +0.2, +0.2 / +0.4, +0.1 / +0.4, +0.3 / +0.4
+        points.  Rows must be finite where ``positions`` are.  None: ``positions``.
 
     Returns
     -------
@@ -146,10 +158,15 @@ def fit_components(
                          "clamp >= 1 and body_share in (0, 1]")
     if (bar is not None and bar <= 1.0) or not 0.0 <= bar_share <= 1.0:
         raise ValueError("bar must be > 1 (or None) and bar_share in [0, 1]")
+    box = y if box_positions is None else np.asarray(box_positions, dtype=float)
+    if box.shape != y.shape:
+        raise ValueError(f"box_positions {box.shape} must be shaped like positions {y.shape}")
     if (ls < 0).any() or (lt < 0).any() or ((img < -1) | (img >= n_t)).any():
         raise ValueError("labels must be >= 0 and image in [-1, n_tgt)")
     out, fitted = img.copy(), np.zeros(n_s, dtype=bool)
     voter = (img >= 0) & np.isfinite(y).all(axis=1)
+    if not np.isfinite(box[voter]).all():
+        raise ValueError("box_positions must be finite where positions are")
     if n_t == 0 or not voter.any():
         return out, fitted
     # labels are names: number them 0.. so that the tables below are as long as the parts
@@ -179,7 +196,7 @@ def fit_components(
         d = int(best[c])
         ic = src_members[c][voter[src_members[c]]]
         jd = tgt_members[d]
-        ys, yt = y[ic], pt[jd]
+        ys, yt = box[ic], pt[jd]
         lo_s, hi_s, lo_t, hi_t = ys.min(0), ys.max(0), yt.min(0), yt.max(0)
         ext_s, ext_t = hi_s - lo_s, hi_t - lo_t
         flat = ext_s <= 1e-9 * max(float(ext_t.max()), 1e-300)
