@@ -58,14 +58,30 @@ def sample_pairs(run, n_pairs: int, rng: np.random.Generator) -> dict[str, list]
         members: dict[int, list[str]] = {}
         for sid in ids:
             members.setdefault(g_of[sid], []).append(sid)
-        partners = np.array([len(members[g_of[sid]]) - 1 for sid in ids])
-        if partners.sum() > 0:
-            offsets = np.concatenate([[0], np.cumsum(partners)])
-            for c in rng.integers(0, int(offsets[-1]), short):
-                a = int(np.searchsorted(offsets, c, side="right") - 1)
-                others = [x for x in members[g_of[ids[a]]] if x != ids[a]]
-                cats["same group"].append((ids[a], others[int(c - offsets[a])]))
+        cats["same group"] += _draw_joined(ids, lambda s: members[g_of[s]], lambda s: [s],
+                                           short, rng, replace=True)
     return cats
+
+
+def _draw_joined(ids: list[str], group, below, n: int, rng: np.random.Generator, *,
+                 replace: bool) -> list[tuple[str, str]]:
+    """``n`` ordered pairs (a, b) with b in ``group(a)`` but not in ``below(a)``, every such
+    pair equally likely: a source weighted by its number of partners, then one of them
+    (without ``replace``: distinct pairs, at most all of them, in draw order)."""
+    count = np.array([len(group(s)) - len(below(s)) for s in ids])
+    total = int(count.sum())
+    if total == 0:
+        return []
+    offsets = np.concatenate([[0], np.cumsum(count)])
+    draws = (rng.integers(0, total, n) if replace
+             else np.sort(rng.choice(total, min(n, total), replace=False)))
+    out = []
+    for c in draws:
+        a = int(np.searchsorted(offsets, c, side="right") - 1)
+        excluded = set(below(ids[a]))
+        partners = [b for b in group(ids[a]) if b not in excluded]
+        out.append((ids[a], partners[int(c - offsets[a])]))
+    return out
 
 
 def group_paths(run) -> dict[str, tuple[int, ...]]:
@@ -119,20 +135,10 @@ def hierarchy_pairs(run, n_pairs: int, rng: np.random.Generator) -> dict[str, li
 
     by_level: dict[int, list[tuple[str, str]]] = {}
     for L in range(1, depth + 1):
-        # every pair joined at level L exactly is drawn with the same chance: a source
-        # with weight = its number of such partners, then one of them
-        count = np.array([len(group(s, L)) - len(group(s, L - 1)) for s in ids])
-        total = int(count.sum())
-        if total == 0:
-            continue
-        offsets = np.concatenate([[0], np.cumsum(count)])
-        pairs = []
-        for c in np.sort(rng.choice(total, min(n_pairs, total), replace=False)):
-            a = int(np.searchsorted(offsets, c, side="right") - 1)
-            below = set(group(ids[a], L - 1))
-            partners = [b for b in group(ids[a], L) if b not in below]
-            pairs.append((ids[a], partners[int(c - offsets[a])]))
-        by_level[L] = pairs
+        pairs = _draw_joined(ids, lambda s, L=L: group(s, L), lambda s, L=L: group(s, L - 1),
+                             n_pairs, rng, replace=False)
+        if pairs:
+            by_level[L] = pairs
     return {f"level {L}": p for L, p in sorted(by_level.items())}
 
 

@@ -193,8 +193,7 @@ def _parts(guide, emb, rev, soups) -> PartsMap:
     if soups is None:
         return PartsMap(y, points, unit, deformed, deformed, np.zeros(len(y), dtype=bool))
     # each part snapped onto its counterpart (the whole map is needed: a part votes with
-    # all its points)
-    # the box maps in the alignment's frame, before the bend (fit_components)
+    # all its points), by box maps in the alignment's frame, before the bend
     image, fitted = fit_components(y, points, deformed, soups[0].part_labels,
                                    soups[1].part_labels, box_positions=guide[0])
     return PartsMap(y, points, unit, deformed, image, fitted)
