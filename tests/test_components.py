@@ -98,8 +98,11 @@ def test_a_bar_votes_for_parts_along_it(on_rail):
     k = int(on_rail * rail.size)
     img[rail] = leg_t[np.arange(rail.size) % leg_t.size]
     img[rail[:k]] = rail_t[np.arange(k) % rail_t.size]
-    out, fitted = fit_components(y, T, img, ls, lt)
-    off, off_fitted = fit_components(y, T, img, ls, lt, bar=None)
+    # the bar rule alone (the intruder rule, tested below, also moves a rail off a leg)
+    out, fitted = fit_components(y, T, img, ls, lt, similar=None)
+    off, off_fitted = fit_components(y, T, img, ls, lt, bar=None, similar=None)
+    both, _ = fit_components(y, T, img, ls, lt)
+    np.testing.assert_allclose(T[both[rail]], T[rail], atol=1e-9)
     # without the rule the rail is split (65 %: not fitted) or goes with the leg
     assert (lt[off[rail]] == 2).mean() <= on_rail
     if on_rail >= 0.3:  # the leg (vertical) is not along the rail: its votes do not count
@@ -259,3 +262,58 @@ def test_box_map_in_the_unbent_frame():
         fit_components(bent, T, img, ls, lt, box_positions=placed[:-1])
     with pytest.raises(ValueError, match="finite"):
         fit_components(bent, T, img, ls, lt, box_positions=np.full_like(placed, np.nan))
+
+
+def _apron_soup(apron_y, extra=()):
+    # a seat board, two legs and an apron (a rail under the seat) at height apron_y, and
+    # optionally more boxes
+    parts = [((0.0, 0.4, 0.0), (0.5, 0.05, 0.5)), ((0.0, 0.0, 0.0), (0.05, 0.4, 0.05)),
+             ((0.45, 0.0, 0.0), (0.05, 0.4, 0.05)), ((0.05, apron_y, 0.0), (0.4, 0.04, 0.04)),
+             *extra]
+    pts = [_box(lo, size) for lo, size in parts]
+    return np.vstack(pts), np.concatenate([np.full(len(p), k) for k, p in enumerate(pts)])
+
+
+def _onto(img, src_rows, tgt_rows):
+    img[src_rows] = tgt_rows[np.arange(src_rows.size) % tgt_rows.size]
+
+
+def test_an_intruder_moves_to_the_nearest_part_of_its_shape():
+    # the target's apron sits lower; the smooth map sent the source's apron up into the
+    # seat board, which has its own counterpart (the source's seat)
+    P, ls = _apron_soup(0.36)
+    T, lt = _apron_soup(0.22)
+    y, img = _noisy_map(P, T, wrong=0.0)
+    apron = np.flatnonzero(ls == 3)
+    _onto(img, apron, np.flatnonzero(lt == 0))
+    off, _ = fit_components(y, T, img, ls, lt, similar=None)
+    out, fitted = fit_components(y, T, img, ls, lt)
+    assert (lt[off[apron]] == 0).all()  # without the rule: fitted onto the seat
+    assert fitted[apron].all()
+    np.testing.assert_allclose(T[out[apron]], T[apron], atol=1e-9)
+    # the others are as before
+    rest = ls != 3
+    np.testing.assert_array_equal(out[rest], off[rest])
+    # out of reach: the apron stays where the fit put it
+    far, _ = fit_components(y, T, img, ls, lt, reach=0.05)
+    np.testing.assert_array_equal(far, off)
+
+
+def test_a_part_its_target_takes_alone_stays():
+    # the source has two slats where the target has a solid panel: the slats land in the
+    # panel, which has no counterpart of its own, and the target's only other bar (the
+    # apron) is not where they are going
+    slats = [((0.0, 0.6, 0.0), (0.5, 0.04, 0.04)), ((0.0, 0.75, 0.0), (0.5, 0.04, 0.04))]
+    P, ls = _apron_soup(0.36, slats)
+    T, lt = _apron_soup(0.36, [((0.0, 0.55, 0.0), (0.5, 0.3, 0.04))])
+    y, img = _noisy_map(P, T, wrong=0.0)
+    for k in (4, 5):
+        _onto(img, np.flatnonzero(ls == k), np.flatnonzero(lt == 4))
+    out, _ = fit_components(y, T, img, ls, lt)
+    off, _ = fit_components(y, T, img, ls, lt, similar=None)
+    np.testing.assert_array_equal(out, off)
+    assert (lt[out[ls >= 4]] == 4).all()
+    with pytest.raises(ValueError, match="similar"):
+        fit_components(y, T, img, ls, lt, similar=0.0)
+    with pytest.raises(ValueError, match="reach"):
+        fit_components(y, T, img, ls, lt, reach=-1.0)

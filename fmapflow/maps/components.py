@@ -17,7 +17,9 @@ component.  The other components keep the map they had: a component split across
 several target components (five slats facing a solid panel and two posts) has no single
 counterpart.  A *bar* (a rail, a stretcher: a box much longer along one axis) only votes
 for target components that extend along its axis, so that the leg a rail touches does
-not take it over.
+not take it over.  And a component that lands in a target part of another shape, which
+already has its own counterpart (an apron bent onto the seat board), moves to the
+nearest target component shaped like it.
 
 It is the last step of ``fmapflow transfer --conversion parts`` (the default of rigid and
 upright runs) when both shapes are soups (:mod:`fmapflow.workflow.conversion`); a pair in
@@ -40,12 +42,68 @@ def _members(labels: np.ndarray, n: int) -> list[np.ndarray]:
     return [order[bounds[k] : bounds[k + 1]] for k in range(n)]
 
 
-def _extents(x: np.ndarray, labels: np.ndarray, n: int) -> np.ndarray:
-    """Box extents (n, 3) of the labelled points (0 for a label without points)."""
+def _boxes(x: np.ndarray, labels: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper box corners (n, 3) of the labelled points (inf / -inf for a label
+    without points)."""
     lo, hi = np.full((n, 3), np.inf), np.full((n, 3), -np.inf)
     np.minimum.at(lo, labels, x)
     np.maximum.at(hi, labels, x)
+    return lo, hi
+
+
+def _extents(x: np.ndarray, labels: np.ndarray, n: int) -> np.ndarray:
+    """Box extents (n, 3) of the labelled points (0 for a label without points)."""
+    lo, hi = _boxes(x, labels, n)
     return np.where(np.isfinite(hi - lo), hi - lo, 0.0)
+
+
+def _box_map(ys: np.ndarray, yt: np.ndarray, tree: cKDTree, clamp: float) -> np.ndarray:
+    """Rows of ``yt`` (its ``tree``) nearest to the points ``ys`` carried by the per-axis
+    affine map between the two boxes (stretch clamped at ``clamp``; a flat axis kept)."""
+    lo_s, hi_s, lo_t, hi_t = ys.min(0), ys.max(0), yt.min(0), yt.max(0)
+    ext_s, ext_t = hi_s - lo_s, hi_t - lo_t
+    flat = ext_s <= 1e-9 * max(float(ext_t.max()), 1e-300)
+    scale = np.where(flat, 1.0, ext_t / np.where(flat, 1.0, ext_s))
+    scale = np.clip(scale, 1.0 / clamp, clamp)
+    z = (ys - (lo_s + hi_s) / 2) * scale + (lo_t + hi_t) / 2
+    return tree.query(z)[1]
+
+
+def _shape_distance(e: np.ndarray, et: np.ndarray, eps: float) -> np.ndarray:
+    """Dissimilarity of box extents ``e`` (..., 3) and ``et`` (..., 3): the sum over the
+    axes of |log| of their ratio (``eps`` keeps flat boxes finite)."""
+    return np.abs(np.log((e + eps) / (et + eps))).sum(axis=-1)
+
+
+def _intruders(out, voter, box, pt, ls, lt, n_cs, n_ct, similar: float,
+               reach: float) -> list[tuple[int, int]]:
+    """``(source component, target component)`` of every *intruder* (see
+    :func:`fit_components`, ``similar``) and the free counterpart it moves to."""
+    cur = sp.coo_matrix((np.ones(int(voter.sum())), (ls[voter], lt[out[voter]])),
+                        shape=(n_cs, n_ct)).tocsr()
+    has = np.asarray(cur.sum(axis=1)).ravel() > 0
+    major = np.asarray(cur.argmax(axis=1)).ravel()
+    lo_s, hi_s = _boxes(box[voter], ls[voter], n_cs)
+    lo_t, hi_t = _boxes(pt, lt, n_ct)
+    es = np.where(has[:, None], hi_s - lo_s, 0.0)
+    et = hi_t - lo_t
+    diag = float(np.linalg.norm(pt.max(axis=0) - pt.min(axis=0)))
+    eps = 0.015 * diag
+    dis = np.where(has, _shape_distance(es, et[major], eps), np.inf)
+    # target components that have their own counterpart: a similar source component
+    # whose points land mostly there
+    owned = np.bincount(major[has & (dis <= similar)], minlength=n_ct) > 0
+    moves = []
+    cs, ct = (lo_s + hi_s) / 2, (lo_t + hi_t) / 2
+    for c in np.flatnonzero(has & (dis > similar) & np.isfinite(dis) & owned[major]):
+        cand = np.flatnonzero(_shape_distance(es[c], et, eps) <= similar)
+        if cand.size == 0:
+            continue
+        gap = np.linalg.norm(ct[cand] - cs[c], axis=1)
+        k = int(gap.argmin())
+        if gap[k] <= reach * diag:
+            moves.append((int(c), int(cand[k])))
+    return moves
 
 
 def _bar_votes(votes, y, ls, pt, lt, bar: float, bar_share: float):
@@ -78,6 +136,8 @@ def fit_components(
     bar: float | None = 2.0,
     bar_share: float = 0.3,
     box_positions: np.ndarray | None = None,
+    similar: float | None = 1.2,
+    reach: float = 0.35,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Source components snapped onto the target component most of each maps to.
 
@@ -134,6 +194,27 @@ def fit_components(
         240 chairs seed 0 and 23 at 3 levels, 120 chairs seed 0 and 31 at 2 levels; seeds
         23 and 31 never tuned on): -0.0 / +0.2, +0.2 / +0.4, +0.1 / +0.4, +0.3 / +0.4
         points.  Rows must be finite where ``positions`` are.  None: ``positions``.
+    similar : float or None
+        Boxes whose extents differ by at most this much (the sum over the three axes of
+        |log| of their ratio, flat axes padded by 1.5 % of the target's diagonal) have a
+        *similar shape*.  After the fit, an *intruder* is a source component whose points
+        land mostly in a target component of another shape, which has its own
+        counterpart there (a source component of similar shape landing mostly in it): a
+        seat apron or a stretcher bent onto the seat board, a caster onto the column.  It
+        is refitted, box to box, onto the nearest target component of similar shape
+        (box centres, within ``reach``), which is where its counterpart is when the two
+        shapes place the same part a little differently.  A component that its target
+        takes alone (slats onto a solid panel) is left as it is.  Measured within 0.10
+        (every vertex of 60 pairs per category, same group / across;
+        ``benchmarks/bench_part_errors.py`` pairs): 240 chairs seed 0 and 23 at 3 levels
+        .922 / .876 -> .931 / .890 and .907 / .866 -> .921 / .879, 120 chairs seed 0
+        and 31 at 2 levels .908 / .884 -> .917 / .895 and .890 / .873 -> .909 / .884, the
+        8401 chairs (3 levels) .931 / .892 -> .933 / .908 (similar .8: -0.1 to -0.9
+        points against 1.2; 1.5: -0.4 to +0.6).  None: off.
+    reach : float
+        Largest distance between the box centres of an intruder and its new counterpart,
+        as a fraction of the target's box diagonal (.25 and .5 within 0.3 points of .35;
+        without an owner check, moves farther than .25 lost points).
 
     Returns
     -------
@@ -158,6 +239,8 @@ def fit_components(
                          "clamp >= 1 and body_share in (0, 1]")
     if (bar is not None and bar <= 1.0) or not 0.0 <= bar_share <= 1.0:
         raise ValueError("bar must be > 1 (or None) and bar_share in [0, 1]")
+    if (similar is not None and not similar > 0.0) or not reach >= 0.0:
+        raise ValueError("similar must be > 0 (or None) and reach >= 0")
     box = y if box_positions is None else np.asarray(box_positions, dtype=float)
     if box.shape != y.shape:
         raise ValueError(f"box_positions {box.shape} must be shaped like positions {y.shape}")
@@ -188,23 +271,20 @@ def fit_components(
     mass = np.bincount(best[chosen], weights=total[chosen], minlength=n_ct)
     body = (into >= 2) & (mass > body_share * voter.sum())
     chosen = chosen[~body[best[chosen]]]
-    if chosen.size == 0:
-        return out, fitted
     src_members, tgt_members = _members(ls, n_cs), _members(lt, n_ct)
     trees: dict[int, cKDTree] = {}
-    for c in chosen:
-        d = int(best[c])
+
+    def fit(c: int, d: int) -> None:
         ic = src_members[c][voter[src_members[c]]]
         jd = tgt_members[d]
-        ys, yt = box[ic], pt[jd]
-        lo_s, hi_s, lo_t, hi_t = ys.min(0), ys.max(0), yt.min(0), yt.max(0)
-        ext_s, ext_t = hi_s - lo_s, hi_t - lo_t
-        flat = ext_s <= 1e-9 * max(float(ext_t.max()), 1e-300)
-        scale = np.where(flat, 1.0, ext_t / np.where(flat, 1.0, ext_s))
-        scale = np.clip(scale, 1.0 / clamp, clamp)
-        z = (ys - (lo_s + hi_s) / 2) * scale + (lo_t + hi_t) / 2
         if d not in trees:
-            trees[d] = cKDTree(yt)
-        out[ic] = jd[trees[d].query(z)[1]]
+            trees[d] = cKDTree(pt[jd])
+        out[ic] = jd[_box_map(box[ic], pt[jd], trees[d], clamp)]
         fitted[ic] = True
+
+    for c in chosen:
+        fit(int(c), int(best[c]))
+    if similar is not None:
+        for c, d in _intruders(out, voter, box, pt, ls, lt, n_cs, n_ct, similar, reach):
+            fit(c, d)
     return out, fitted

@@ -16,7 +16,9 @@ latent functions ``Phi Y^+`` (a refined one, the conversion the refinement itsel
   0.1-0.3 s more per pair.
 * ``"parts"``: deformed, and then, when both shapes are polygon soups (more than one
   :attr:`~fmapflow.geometry.mesh.Shape.part_labels`), each source part that lands mostly
-  in one target part mapped onto it box to box, to the same relative position
+  in one target part mapped onto it box to box, to the same relative position, and each
+  part bent into a target part of another shape that has its own counterpart moved to
+  the nearest target part shaped like it
   (:func:`fmapflow.maps.components.fit_components`); otherwise (either shape one part, or
   a shape onto itself) it is deformed.
 * ``"auto"``: parts for the runs of a spatial matcher
