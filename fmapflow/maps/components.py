@@ -200,17 +200,18 @@ def fit_components(
         *similar shape*.  After the fit, an *intruder* is a source component whose points
         land mostly in a target component of another shape, which has its own
         counterpart there (a source component of similar shape landing mostly in it): a
-        seat apron or a stretcher bent onto the seat board, a caster onto the column.  It
+        seat apron bent onto the seat board, a stretcher onto the leg it touches.  It
         is refitted, box to box, onto the nearest target component of similar shape
         (box centres, within ``reach``), which is where its counterpart is when the two
         shapes place the same part a little differently.  A component that its target
         takes alone (slats onto a solid panel) is left as it is.  Measured within 0.10
-        (every vertex of 60 pairs per category, same group / across;
-        ``benchmarks/bench_part_errors.py`` pairs): 240 chairs seed 0 and 23 at 3 levels
-        .922 / .876 -> .931 / .890 and .907 / .866 -> .921 / .879, 120 chairs seed 0
-        and 31 at 2 levels .908 / .884 -> .917 / .895 and .890 / .873 -> .909 / .884, the
-        8401 chairs (3 levels) .931 / .892 -> .933 / .908 (similar .8: -0.1 to -0.9
-        points against 1.2; 1.5: -0.4 to +0.6).  None: off.
+        (``benchmarks/bench_conversion.py``, 100 pairs per category, same group /
+        across): 120 chairs seed 0, 7 and 31 at 2 levels .906 / .894 -> .915 / .898,
+        .897 / .880 -> .908 / .892, .897 / .875 -> .912 / .883; 240 chairs seed 11 and 23
+        at 3 levels .916 / .883 -> .923 / .897, .903 / .887 -> .915 / .900.  Chosen on
+        every vertex of 60 other pairs per category of four of these stores and of the
+        8401 chairs (+0.3 to +1.9 points); 0.8 or 1.5 in place of 1.2 lost up to 0.9
+        points in some of them.  None: off.
     reach : float
         Largest distance between the box centres of an intruder and its new counterpart,
         as a fraction of the target's box diagonal (.25 and .5 within 0.3 points of .35;
