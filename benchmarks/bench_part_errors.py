@@ -14,8 +14,9 @@ generator part label (seat, back, leg, ...) it prints:
   image (the component choice was right);
 * ``oracle``: the parts conversion with every source component that has over half of its
   true images in one target component fitted onto *that* component, with the same box
-  map (:func:`fmapflow.maps.components.fit_components` fed the true images): how much a
-  better component choice could gain, against how much the box map itself loses.
+  map in the same frame, no intruder rule (:func:`fmapflow.maps.components.fit_components`
+  fed the true images): how much a better component choice could gain, against how much
+  the box map itself loses.
 
 Usage::
 
@@ -60,7 +61,7 @@ def pair_rows(st, truth_dir: Path, source: str, target: str) -> dict[str, np.nda
     # oracle: the true images choose the target components; the box map is the conversion's
     oracle, moved = fit_components(pm.positions, pm.points, np.where(keep, tr, -1),
                                    src.part_labels, tgt.part_labels, share=0.5 + 1e-9,
-                                   body_share=1.0)
+                                   body_share=1.0, similar=None, box_positions=pm.placed)
     oracle = np.where(moved, oracle, pm.image)
 
     def err(image):

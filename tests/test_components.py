@@ -317,3 +317,21 @@ def test_a_part_its_target_takes_alone_stays():
         fit_components(y, T, img, ls, lt, similar=0.0)
     with pytest.raises(ValueError, match="reach"):
         fit_components(y, T, img, ls, lt, reach=-1.0)
+
+
+@pytest.mark.filterwarnings("error")
+def test_the_intruder_rule_skips_components_without_voters():
+    # the apron has no placed point at all: nothing to move, and no warning from its
+    # empty box; the same map with its points placed moves it
+    P, ls = _apron_soup(0.36)
+    T, lt = _apron_soup(0.22)
+    y, img = _noisy_map(P, T, wrong=0.0)
+    apron = np.flatnonzero(ls == 3)
+    _onto(img, apron, np.flatnonzero(lt == 0))
+    y_none = y.copy()
+    y_none[apron] = np.nan
+    out, fitted = fit_components(y_none, T, img, ls, lt)
+    assert not fitted[apron].any()
+    np.testing.assert_array_equal(out[apron], img[apron])
+    moved, _ = fit_components(y, T, img, ls, lt)
+    assert (lt[moved[apron]] == 3).all()

@@ -193,7 +193,7 @@ def test_parts_map_stages_are_the_two_conversions(run):
     np.testing.assert_array_equal(pm.deformed, st.transfer_rows(a, b, rows,
                                                                 conversion="deformed"))
     assert pm.fitted.any() and (pm.image[~pm.fitted] == pm.deformed[~pm.fitted]).all()
-    assert pm.positions.shape == (rows.size, 3) and pm.unit > 0
+    assert pm.positions.shape == pm.placed.shape == (rows.size, 3) and pm.unit > 0
     # a shape onto itself is not fitted
     assert not parts_map(st, a, a).fitted.any()
     with pytest.raises(InputError, match="no shape 'nope'"):

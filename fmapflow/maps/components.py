@@ -84,9 +84,9 @@ def _intruders(out, voter, box, pt, ls, lt, n_cs, n_ct, similar: float,
     has = np.asarray(cur.sum(axis=1)).ravel() > 0
     major = np.asarray(cur.argmax(axis=1)).ravel()
     lo_s, hi_s = _boxes(box[voter], ls[voter], n_cs)
+    lo_s[~has], hi_s[~has] = 0.0, 0.0  # no voters: an empty box, never an intruder
     lo_t, hi_t = _boxes(pt, lt, n_ct)
-    es = np.where(has[:, None], hi_s - lo_s, 0.0)
-    et = hi_t - lo_t
+    es, et = hi_s - lo_s, hi_t - lo_t
     diag = float(np.linalg.norm(pt.max(axis=0) - pt.min(axis=0)))
     eps = 0.015 * diag
     dis = np.where(has, _shape_distance(es, et[major], eps), np.inf)
@@ -95,7 +95,7 @@ def _intruders(out, voter, box, pt, ls, lt, n_cs, n_ct, similar: float,
     owned = np.bincount(major[has & (dis <= similar)], minlength=n_ct) > 0
     moves = []
     cs, ct = (lo_s + hi_s) / 2, (lo_t + hi_t) / 2
-    for c in np.flatnonzero(has & (dis > similar) & np.isfinite(dis) & owned[major]):
+    for c in np.flatnonzero(has & (dis > similar) & owned[major]):
         cand = np.flatnonzero(_shape_distance(es[c], et, eps) <= similar)
         if cand.size == 0:
             continue

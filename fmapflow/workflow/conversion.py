@@ -148,6 +148,9 @@ class PartsMap:
         The parts conversion's map: ``deformed`` with the fitted components refitted.
     fitted : ndarray of bool, shape (n_src,)
         The vertices a component fit moved (none unless both shapes are soups).
+    placed : ndarray, shape (n_src, 3)
+        Every source vertex placed by the matcher's alignment before the bend: the frame
+        of the box maps (``fit_components``' ``box_positions``).
     """
 
     positions: np.ndarray
@@ -156,6 +159,7 @@ class PartsMap:
     deformed: np.ndarray
     image: np.ndarray
     fitted: np.ndarray
+    placed: np.ndarray
 
 
 def _embeddings(st, source: str, target: str, evecs_src: np.ndarray, evecs_tgt: np.ndarray,
@@ -193,12 +197,13 @@ def _parts(guide, emb, rev, soups) -> PartsMap:
     y = _bent(guide, emb, rev)
     deformed = guided_pointmap(*emb, y, points, candidates=GUIDED_CANDIDATES)
     if soups is None:
-        return PartsMap(y, points, unit, deformed, deformed, np.zeros(len(y), dtype=bool))
+        return PartsMap(y, points, unit, deformed, deformed, np.zeros(len(y), dtype=bool),
+                        guide[0])
     # each part snapped onto its counterpart (the whole map is needed: a part votes with
     # all its points), by box maps in the alignment's frame, before the bend
     image, fitted = fit_components(y, points, deformed, soups[0].part_labels,
                                    soups[1].part_labels, box_positions=guide[0])
-    return PartsMap(y, points, unit, deformed, image, fitted)
+    return PartsMap(y, points, unit, deformed, image, fitted, guide[0])
 
 
 def parts_map(st, source: str, target: str) -> PartsMap:
