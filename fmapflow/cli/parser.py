@@ -288,10 +288,12 @@ _CONVERSION_HELP = (
     "meshes); deformed = guided, the alignment first bent onto the target within the "
     "network's shortlists (0.1-0.3 s more per pair); parts = deformed, then, when both "
     "shapes are polygon soups, each part mapped box to box onto the part it mostly lands in "
-    "(a bar such as a rail only onto parts along its axis; else deformed); auto (default) = "
+    "(a bar such as a rail only onto parts along its axis), and a part bent into a part of "
+    "another shape that has its own counterpart moved to the nearest part shaped like it "
+    "(else deformed); auto (default) = "
     "parts for runs of the rigid and upright matchers without user correspondences, else "
-    "embedding. Within 0.10 on generated chairs parts beat `fmapflow match` by 4.2-7.4 "
-    "points and deformed by 3.0-6.1 (deformed beat match "
+    "embedding. Within 0.10 on generated chairs parts beat `fmapflow match` by 5.0-8.5 "
+    "points and deformed by 4.1-7.6 (deformed beat match "
     "by 0.3-2.9); on SHREC'07 airplane and fourleg deformed beat the embedding by 0.3-5.0")
 
 

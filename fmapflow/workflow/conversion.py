@@ -32,9 +32,9 @@ chairs by 0.3-1.6 points (8-12 within 0.05), about the level of ``fmapflow match
 loses 1.1-1.7 points on the refined SHREC'07 runs, whose latent embedding localizes well;
 deformed beats guided everywhere, by 0.4-1.4 points on the chairs and 1.4-3.6 on SHREC'07
 (+0.3 and +1.9 over the embedding of the refined runs), and ``fmapflow match`` on the
-chairs by 0.3-2.9; parts beats deformed on the chairs (soups) by 3.0-6.1 points and
-``fmapflow match`` by 4.2-7.4 (12.3-19.0 within 0.05).  The SHREC'07 meshes are single
-components: there parts is deformed.
+chairs by 0.3-2.9; parts beats deformed on the chairs (soups) by 4.1-7.6 points and
+``fmapflow match`` by 5.0-8.5 (13.8-20.5 within 0.05; five collections, 2 and 3 levels,
+rigid).  The SHREC'07 meshes are single components: there parts is deformed.
 """
 
 from __future__ import annotations
