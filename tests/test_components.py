@@ -278,7 +278,7 @@ def _onto(img, src_rows, tgt_rows):
     img[src_rows] = tgt_rows[np.arange(src_rows.size) % tgt_rows.size]
 
 
-def test_an_intruder_moves_to_the_nearest_part_of_its_shape():
+def _apron_in_the_seat():
     # the target's apron sits lower; the smooth map sent the source's apron up into the
     # seat board, which has its own counterpart (the source's seat)
     P, ls = _apron_soup(0.36)
@@ -286,6 +286,11 @@ def test_an_intruder_moves_to_the_nearest_part_of_its_shape():
     y, img = _noisy_map(P, T, wrong=0.0)
     apron = np.flatnonzero(ls == 3)
     _onto(img, apron, np.flatnonzero(lt == 0))
+    return T, y, img, ls, lt, apron
+
+
+def test_an_intruder_moves_to_the_nearest_part_of_its_shape():
+    T, y, img, ls, lt, apron = _apron_in_the_seat()
     off, _ = fit_components(y, T, img, ls, lt, similar=None)
     out, fitted = fit_components(y, T, img, ls, lt)
     assert (lt[off[apron]] == 0).all()  # without the rule: fitted onto the seat
@@ -323,11 +328,7 @@ def test_a_part_its_target_takes_alone_stays():
 def test_the_intruder_rule_skips_components_without_voters():
     # the apron has no placed point at all: nothing to move, and no warning from its
     # empty box; the same map with its points placed moves it
-    P, ls = _apron_soup(0.36)
-    T, lt = _apron_soup(0.22)
-    y, img = _noisy_map(P, T, wrong=0.0)
-    apron = np.flatnonzero(ls == 3)
-    _onto(img, apron, np.flatnonzero(lt == 0))
+    T, y, img, ls, lt, apron = _apron_in_the_seat()
     y_none = y.copy()
     y_none[apron] = np.nan
     out, fitted = fit_components(y_none, T, img, ls, lt)
