@@ -57,6 +57,14 @@ def _extents(x: np.ndarray, labels: np.ndarray, n: int) -> np.ndarray:
     return np.where(np.isfinite(hi - lo), hi - lo, 0.0)
 
 
+def _votes(ls: np.ndarray, lt: np.ndarray, image: np.ndarray, voter: np.ndarray,
+           n_cs: int, n_ct: int) -> sp.csr_matrix:
+    """(n_cs, n_ct) counts of the voting source points of each component whose ``image``
+    lies in each target component (sparse: soups can have thousands of components)."""
+    return sp.coo_matrix((np.ones(int(voter.sum())), (ls[voter], lt[image[voter]])),
+                         shape=(n_cs, n_ct)).tocsr()
+
+
 def _box_map(ys: np.ndarray, yt: np.ndarray, tree: cKDTree, clamp: float) -> np.ndarray:
     """Rows of ``yt`` (its ``tree``) nearest to the points ``ys`` carried by the per-axis
     affine map between the two boxes (stretch clamped at ``clamp``; a flat axis kept)."""
@@ -75,19 +83,18 @@ def _shape_distance(e: np.ndarray, et: np.ndarray, eps: float) -> np.ndarray:
     return np.abs(np.log((e + eps) / (et + eps))).sum(axis=-1)
 
 
-def _intruders(out, voter, box, pt, ls, lt, n_cs, n_ct, similar: float,
+def _intruders(out, voter, box, ls, lt, lo_t, hi_t, diag: float, similar: float,
                reach: float) -> list[tuple[int, int]]:
     """``(source component, target component)`` of every *intruder* (see
-    :func:`fit_components`, ``similar``) and the free counterpart it moves to."""
-    cur = sp.coo_matrix((np.ones(int(voter.sum())), (ls[voter], lt[out[voter]])),
-                        shape=(n_cs, n_ct)).tocsr()
+    :func:`fit_components`, ``similar``) and the free counterpart it moves to; ``lo_t``,
+    ``hi_t``: the target components' boxes, ``diag``: the target's box diagonal."""
+    n_cs, n_ct = int(ls.max()) + 1, lo_t.shape[0]
+    cur = _votes(ls, lt, out, voter, n_cs, n_ct)
     has = np.asarray(cur.sum(axis=1)).ravel() > 0
     major = np.asarray(cur.argmax(axis=1)).ravel()
     lo_s, hi_s = _boxes(box[voter], ls[voter], n_cs)
     lo_s[~has], hi_s[~has] = 0.0, 0.0  # no voters: an empty box, never an intruder
-    lo_t, hi_t = _boxes(pt, lt, n_ct)
     es, et = hi_s - lo_s, hi_t - lo_t
-    diag = float(np.linalg.norm(pt.max(axis=0) - pt.min(axis=0)))
     eps = 0.015 * diag
     dis = np.where(has, _shape_distance(es, et[major], eps), np.inf)
     # target components that have their own counterpart: a similar source component
@@ -106,12 +113,12 @@ def _intruders(out, voter, box, pt, ls, lt, n_cs, n_ct, similar: float,
     return moves
 
 
-def _bar_votes(votes, y, ls, pt, lt, bar: float, bar_share: float):
+def _bar_votes(votes, y, ls, et, bar: float, bar_share: float):
     """The votes of each bar (see :func:`fit_components`) kept only for target components
-    along its axis, where those make ``bar_share`` of its votes (sparse: soups can have
-    thousands of components)."""
+    along its axis, where those make ``bar_share`` of its votes; ``et``: the target
+    components' box extents."""
     n_cs, n_ct = votes.shape
-    es, et = _extents(y, ls, n_cs), _extents(pt, lt, n_ct)
+    es = _extents(y, ls, n_cs)
     ordered = np.sort(es, axis=1)
     is_bar = ordered[:, 2] >= bar * np.maximum(ordered[:, 1], 1e-300)
     v = votes.tocoo()
@@ -258,10 +265,10 @@ def fit_components(
     _, lt = np.unique(lt, return_inverse=True)
     ls, lt = ls.ravel(), lt.ravel()
     n_cs, n_ct = int(ls.max()) + 1, int(lt.max()) + 1
-    votes = sp.coo_matrix((np.ones(int(voter.sum())), (ls[voter], lt[img[voter]])),
-                          shape=(n_cs, n_ct)).tocsr()
+    votes = _votes(ls, lt, img, voter, n_cs, n_ct)
+    lo_t, hi_t = _boxes(pt, lt, n_ct)
     if bar is not None:
-        votes = _bar_votes(votes, y[voter], ls[voter], pt, lt, bar, bar_share)
+        votes = _bar_votes(votes, y[voter], ls[voter], hi_t - lo_t, bar, bar_share)
     best = np.asarray(votes.argmax(axis=1)).ravel()
     top = np.asarray(votes.max(axis=1).todense()).ravel()
     total = np.asarray(votes.sum(axis=1)).ravel()
@@ -286,6 +293,7 @@ def fit_components(
     for c in chosen:
         fit(int(c), int(best[c]))
     if similar is not None:
-        for c, d in _intruders(out, voter, box, pt, ls, lt, n_cs, n_ct, similar, reach):
+        diag = float(np.linalg.norm(pt.max(axis=0) - pt.min(axis=0)))
+        for c, d in _intruders(out, voter, box, ls, lt, lo_t, hi_t, diag, similar, reach):
             fit(c, d)
     return out, fitted
